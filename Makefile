@@ -1,0 +1,27 @@
+# Two commands a newcomer needs:  `make demo` (the main job) and `make test`.
+# Each creates or updates the local virtual environment .venv on first use.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+export SDL_VIDEODRIVER ?= offscreen
+
+.PHONY: demo test bench clean-venv
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/gefu-sim demo
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/gefu-sim bench all
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,118 @@
+"""DVS pixel-model parameters: one frozen dataclass, validated on construction.
+
+Units: thresholds in natural-log units of irradiance; light levels in the same
+arbitrary linear units as the frames fed to the emulator (gefu-sim's renderer
+uses 1.0 for a sunlit white surface); rates in Hz per pixel; times in µs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+RefractoryMode = Literal["drop"]
+
+
+@dataclass(frozen=True)
+class DVSConfig:
+    """Parameters of the DVS pixel model (see README, "DVS emulator").
+
+    pos_threshold, neg_threshold: nominal ON / OFF contrast thresholds C±, ln units.
+    threshold_sigma: std of the fixed-pattern per-pixel threshold mismatch, ln units.
+    min_threshold: lower clamp of a mismatched threshold (v2e and ESIM use 0.01).
+    dark_level: irradiance of the photodiode's dark current. Below it the log
+        response continues as its tangent line, so dark noise cannot explode.
+    cutoff_hz: photoreceptor bandwidth in bright light; 0 disables the low-pass.
+    cutoff_full_level: irradiance at and above which the bandwidth is cutoff_hz;
+        below it the bandwidth falls in proportion to the photocurrent.
+    refractory_us: dead time after an event; crossings inside it are lost (drop).
+    leak_rate_hz: mean rate of leak ON events of a static pixel.
+    leak_rate_sigma_decades: lognormal spread of the per-pixel leak rate (decades).
+    shot_noise_rate_hz: rate of shot-noise events per pixel in the dark (ON + OFF);
+        it falls to a quarter of that at cutoff_full_level and above (as v2e).
+    """
+
+    pos_threshold: float = 0.2
+    neg_threshold: float = 0.2
+    threshold_sigma: float = 0.0
+    min_threshold: float = 0.01
+    dark_level: float = 1e-5
+    cutoff_hz: float = 0.0
+    cutoff_full_level: float = 1e-2
+    refractory_us: int = 0
+    refractory_mode: RefractoryMode = "drop"
+    leak_rate_hz: float = 0.0
+    leak_rate_sigma_decades: float = 0.0
+    shot_noise_rate_hz: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("pos_threshold", "neg_threshold", "min_threshold", "dark_level", "cutoff_full_level"):
+            _require(name, getattr(self, name), lambda v: v > 0, "> 0")
+        for name in (
+            "threshold_sigma",
+            "cutoff_hz",
+            "leak_rate_hz",
+            "leak_rate_sigma_decades",
+            "shot_noise_rate_hz",
+        ):
+            _require(name, getattr(self, name), lambda v: v >= 0, ">= 0")
+        if not isinstance(self.refractory_us, int) or isinstance(self.refractory_us, bool) or self.refractory_us < 0:
+            raise ValueError(f"DVSConfig.refractory_us must be an integer >= 0 µs, got {self.refractory_us!r}")
+        if self.refractory_mode != "drop":
+            raise ValueError(f"DVSConfig.refractory_mode must be 'drop', got {self.refractory_mode!r}")
+        if self.min_threshold > min(self.pos_threshold, self.neg_threshold):
+            raise ValueError(
+                f"DVSConfig.min_threshold ({self.min_threshold}) must not exceed the thresholds "
+                f"({self.pos_threshold}, {self.neg_threshold})"
+            )
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "DVSConfig":
+        """A named parameter set, optionally with some fields overridden."""
+        try:
+            base = PRESETS[name]
+        except KeyError:
+            raise ValueError(f"unknown DVS preset {name!r}; choose one of {sorted(PRESETS)}") from None
+        return dataclasses.replace(base, **overrides) if overrides else base
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any], where: str = "DVS config") -> "DVSConfig":
+        """Build from a TOML table: `preset` names the base, other keys override it."""
+        values = dict(values)
+        preset = values.pop("preset", "davis346")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: preset, {', '.join(sorted(known))}")
+        return cls.preset(preset, **values)
+
+
+def _require(name: str, value: float, ok, rule: str) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or not ok(value):
+        raise ValueError(f"DVSConfig.{name} must be a finite number {rule}, got {value!r}")
+
+
+# Sources for "davis346" (README, DVS emulator section):
+#  - thresholds 0.2 ln with 3 % mismatch: v2e's CLI defaults (v2e_args.py) and the DAVIS346
+#    datasheet's contrast sensitivity (~14-22 %);
+#  - 300 Hz photoreceptor cutoff in bright light, falling with photocurrent: v2e CLI default,
+#    Lichtsteiner et al. 2008 (bandwidth proportional to illumination at low light);
+#  - refractory 0.5 ms: v2e CLI default;
+#  - leak 0.1 Hz with 0.1-decade spread, shot noise 1 Hz in the dark: v2e "noisy" preset
+#    order of magnitude (measured DAVIS346 background activity is 0.1-5 Hz/pixel in the dark).
+PRESETS: dict[str, DVSConfig] = {
+    "ideal": DVSConfig(),
+    "davis346": DVSConfig(
+        pos_threshold=0.2,
+        neg_threshold=0.2,
+        threshold_sigma=0.03,
+        cutoff_hz=300.0,
+        cutoff_full_level=1e-2,
+        refractory_us=500,
+        leak_rate_hz=0.1,
+        leak_rate_sigma_decades=0.1,
+        shot_noise_rate_hz=1.0,
+    ),
+}

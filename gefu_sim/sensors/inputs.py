@@ -1,0 +1,138 @@
+"""GEFU model inputs: normalisation, crop/resize and the paper's input strategies.
+
+Strategies (channels of the float32 C×S×S tensor, values in [0, 1]):
+  aps      grayscale ×3                                         (GEFU@1 APS)
+  dvs      ON, OFF, zeros                                       (GEFU@1 DVS)
+  cmb      ON, OFF, grayscale                                   (GEFU@1 CMB)
+  dbl      grayscale ×3  then  ON, OFF, zeros  (6 channels; the two backbones of GEFU@2)
+  maqueda  0.5 + 0.5·(ON/sup − OFF/sup) ×3  (Maqueda et al. 2018, shifted from [−1, 1] to [0, 1])
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+
+STRATEGIES = ("aps", "dvs", "cmb", "dbl", "maqueda")
+Strategy = Literal["aps", "dvs", "cmb", "dbl", "maqueda"]
+
+
+@dataclass(frozen=True)
+class EventScaling:
+    """3-sigma scaling: counts divided by `sup` = mean + 3·std of the non-zero counts."""
+
+    on_sup: float
+    off_sup: float
+
+    def __post_init__(self) -> None:
+        if not (self.on_sup > 0 and self.off_sup > 0):
+            raise ValueError(f"EventScaling sups must be > 0, got {self.on_sup}, {self.off_sup}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EventScaling":
+        return cls(on_sup=float(d["on_sup"]), off_sup=float(d["off_sup"]))
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "EventScaling":
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+class EventStatsAccumulator:
+    """Streaming mean/std of non-zero ON and OFF counts over many (2, H, W) frames."""
+
+    def __init__(self) -> None:
+        self._n = np.zeros(2)
+        self._sum = np.zeros(2)
+        self._sumsq = np.zeros(2)
+
+    def update(self, counts: np.ndarray) -> None:
+        for c in range(2):
+            nz = counts[..., c, :, :][counts[..., c, :, :] > 0].astype(np.float64)
+            self._n[c] += nz.size
+            self._sum[c] += nz.sum()
+            self._sumsq[c] += np.square(nz).sum()
+
+    def finish(self) -> EventScaling:
+        n = np.maximum(self._n, 1)
+        mean = self._sum / n
+        std = np.sqrt(np.maximum(self._sumsq / n - mean**2, 0.0))
+        sup = np.where(self._n > 0, mean + 3 * std, 1.0)
+        return EventScaling(on_sup=float(max(sup[0], 1.0)), off_sup=float(max(sup[1], 1.0)))
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """How a model sees the sensors: strategy, crop (pixels) and optional square resize."""
+
+    strategy: Strategy = "cmb"
+    crop_height: int = 200
+    crop_width: int = 200
+    crop_anchor: Literal["center", "top"] = "center"  # "top" keeps rows 0..H-1 as Maqueda's code
+    size: int | None = None  # output side in pixels; None keeps the crop size
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"unknown input strategy {self.strategy!r}; choose one of {', '.join(STRATEGIES)}")
+        if self.crop_height <= 0 or self.crop_width <= 0 or (self.size is not None and self.size <= 0):
+            raise ValueError(f"crop and size must be positive, got {self.crop_height}×{self.crop_width}, {self.size}")
+        if self.crop_anchor not in ("center", "top"):
+            raise ValueError(f"crop_anchor must be 'center' or 'top', got {self.crop_anchor!r}")
+
+    @property
+    def channels(self) -> int:
+        return 6 if self.strategy == "dbl" else 3
+
+    @property
+    def output_hw(self) -> tuple[int, int]:
+        return (self.size, self.size) if self.size else (self.crop_height, self.crop_width)
+
+
+def crop(image: np.ndarray, height: int, width: int, anchor: str = "center") -> np.ndarray:
+    """Crop the last two axes (H, W) to height×width; returns a view."""
+    h, w = image.shape[-2:]
+    if height > h or width > w:
+        raise ValueError(f"crop {height}×{width} is larger than the image {h}×{w}")
+    top = 0 if anchor == "top" else (h - height) // 2
+    left = (w - width) // 2
+    return image[..., top : top + height, left : left + width]
+
+
+def _resize(planes: np.ndarray, size: int) -> np.ndarray:
+    """Area-resize a C×H×W float32 stack to C×size×size."""
+    hwc = np.ascontiguousarray(planes.transpose(1, 2, 0))
+    out = cv2.resize(hwc, (size, size), interpolation=cv2.INTER_AREA)
+    return out.reshape(size, size, -1).transpose(2, 0, 1)
+
+
+def build_input(aps_u8: np.ndarray, event_counts: np.ndarray, scaling: EventScaling, spec: InputSpec) -> np.ndarray:
+    """One model input, float32 C×S×S in [0, 1], from an APS frame (H×W uint8) and
+    the window's event counts (2×H×W, ON then OFF)."""
+    gray = crop(aps_u8, spec.crop_height, spec.crop_width, spec.crop_anchor).astype(np.float32) * np.float32(1 / 255)
+    ev = crop(event_counts, spec.crop_height, spec.crop_width, spec.crop_anchor).astype(np.float32)
+    on = np.minimum(ev[0] * np.float32(1 / scaling.on_sup), 1.0)
+    off = np.minimum(ev[1] * np.float32(1 / scaling.off_sup), 1.0)
+    zeros = np.zeros_like(gray)
+    planes = {
+        "aps": (gray, gray, gray),
+        "dvs": (on, off, zeros),
+        "cmb": (on, off, gray),
+        "dbl": (gray, gray, gray, on, off, zeros),
+    }.get(spec.strategy)
+    if planes is None:  # maqueda
+        diff = 0.5 + 0.5 * (on - off)
+        planes = (diff, diff, diff)
+    out = np.stack(planes)
+    if spec.size and out.shape[-2:] != (spec.size, spec.size):
+        out = _resize(out, spec.size)
+    return out.astype(np.float32, copy=False)

@@ -1,0 +1,267 @@
+"""Physics checks of the DVS emulator (the domain note's twelve tests, §4)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gefu_sim.sensors import EVENT_DTYPE, DVSConfig, DVSEmulator, event_histogram
+
+C = 0.2
+IDEAL = DVSConfig.preset("ideal")
+
+
+def emulator(w=4, h=3, config=IDEAL, seed=0):
+    return DVSEmulator(w, h, config, seed=seed)
+
+
+def const(value, w=4, h=3):
+    return np.full((h, w), value, dtype=np.float32)
+
+
+def test_uniform_step_count_polarity_and_interpolated_times():
+    emu = emulator()
+    emu.reset(const(0.5), 0)
+    dL = 3.5 * C
+    ev = emu.step(const(0.5 * math.exp(dL)), 1000)
+    assert ev.dtype == EVENT_DTYPE
+    assert len(ev) == 3 * 12 and ev["p"].all()
+    per_pixel = np.sort(ev[(ev["x"] == 1) & (ev["y"] == 2)]["t"])
+    expected = [math.ceil(j * C / dL * 1000) for j in (1, 2, 3)]
+    np.testing.assert_array_equal(per_pixel, expected)
+    assert np.all(np.diff(ev["t"]) >= 0)
+    assert len(emu.step(const(0.5 * math.exp(dL)), 2000)) == 0  # none afterwards
+    off = emu.step(const(0.5 * math.exp(dL - 2.5 * C)), 3000)
+    assert len(off) == 2 * 12 and not off["p"].any()
+
+
+def test_sub_threshold_changes_accumulate():
+    emu = emulator()
+    emu.reset(const(1.0), 0)
+    delta, m = 0.07, 10  # each step below C; frame differencing would give nothing
+    total = sum(len(emu.step(const(math.exp(delta * k)), 1000 * k)) for k in range(1, m + 1))
+    assert total == 12 * math.floor(m * delta / C)
+
+
+def test_round_trip_cancels_exactly():
+    emu = emulator()
+    emu.reset(const(0.3), 0)
+    up = emu.step(const(0.3 * math.exp(5.3 * C)), 1000)
+    down = emu.step(const(0.3), 2000)
+    assert len(up) == len(down) == 5 * 12
+    assert len(emu.step(const(0.3), 3000)) == 0
+
+
+@pytest.mark.parametrize("frame_dt_us", [1000, 7000])
+def test_log_ramp_rate_independent_of_frame_rate(frame_dt_us):
+    a = 40.0  # ln units per second -> one event every C/a = 5 ms
+    emu = emulator(1, 1)
+    emu.reset(const(0.1, 1, 1), 0)
+    times = []
+    for t in range(frame_dt_us, 200_000 + 1, frame_dt_us):
+        times.extend(emu.step(const(0.1 * math.exp(a * t * 1e-6), 1, 1), t)["t"])
+    np.testing.assert_allclose(np.diff(times), C / a * 1e6, atol=1.5)
+
+
+def test_gain_invariance():
+    rng = np.random.default_rng(1)
+    frames = [rng.uniform(0.05, 1.0, (3, 4)).astype(np.float32) for _ in range(6)]
+    outs = []
+    for gain in (1.0, 7.5):
+        emu = emulator()
+        emu.reset(frames[0] * gain, 0)
+        outs.append(np.concatenate([emu.step(f * gain, 1000 * (i + 1)) for i, f in enumerate(frames[1:])]))
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_linear_segment_bounds_dark_noise():
+    d = IDEAL.dark_level
+    emu = emulator(1, 1)
+    emu.reset(const(0.0, 1, 1), 0)
+    # A change of 10 % of the dark level near black is far below one threshold.
+    assert len(emu.step(const(0.1 * d, 1, 1), 1000)) == 0
+
+
+def test_static_scene_without_noise_is_silent():
+    emu = DVSEmulator(64, 48, IDEAL)
+    rng = np.random.default_rng(0)
+    frame = rng.uniform(0, 1, (48, 64)).astype(np.float32)
+    emu.reset(frame, 0)
+    assert sum(len(emu.step(frame, 10_000 * k)) for k in range(1, 50)) == 0
+
+
+def test_leak_events_are_on_at_the_configured_rate():
+    cfg = DVSConfig.preset("ideal", leak_rate_hz=2.0)
+    emu = DVSEmulator(100, 100, cfg)
+    frame = const(0.5, 100, 100)
+    emu.reset(frame, 0)
+    ev = np.concatenate([emu.step(frame, 10_000 * k) for k in range(1, 501)])  # 5 s
+    assert ev["p"].all()
+    expected = 2.0 * 5.0 * 100 * 100
+    assert abs(len(ev) - expected) < 0.03 * expected
+
+
+def test_shot_noise_rate_and_balance():
+    cfg = DVSConfig.preset("ideal", shot_noise_rate_hz=4.0)
+    emu = DVSEmulator(100, 100, cfg)
+    frame = const(0.0, 100, 100)  # in the dark the full rate applies
+    emu.reset(frame, 0)
+    ev = np.concatenate([emu.step(frame, 10_000 * k) for k in range(1, 201)])  # 2 s
+    expected = 4.0 * 2.0 * 100 * 100
+    assert abs(len(ev) - expected) < 4 * math.sqrt(expected)
+    assert abs(ev["p"].mean() - 0.5) < 0.02
+    bright = DVSEmulator(100, 100, cfg)
+    bright.reset(const(1.0, 100, 100), 0)
+    n_bright = sum(len(bright.step(const(1.0, 100, 100), 10_000 * k)) for k in range(1, 201))
+    assert abs(n_bright - expected / 4) < 4 * math.sqrt(expected / 4)
+
+
+def test_moving_edge_timing():
+    """A bright edge advancing at v px/s, area-sampled: first event per column at t_x + offset."""
+    w, h, v = 40, 2, 200.0  # px/s; 1 px per 5 ms, frames every 1 ms (0.2 px per frame)
+    ia, ib = 0.1, 0.8
+    emu = DVSEmulator(w, h, IDEAL)
+    xs = np.arange(w)
+
+    def frame(t_s):
+        edge = 5 + v * t_s
+        cover = np.clip(edge - xs, 0, 1)
+        return np.tile(ia + (ib - ia) * cover, (h, 1)).astype(np.float32)
+
+    emu.reset(frame(0.0), 0)
+    ev = np.concatenate([emu.step(frame(k * 1e-3), k * 1000) for k in range(1, 151)])
+    assert ev["p"].all()
+    cols = np.arange(8, 30)
+    counts = np.array([np.sum(ev["x"] == c) for c in cols])
+    assert np.all(counts == h * math.floor(math.log(ib / ia) / C))
+    first = np.array([ev["t"][ev["x"] == c].min() for c in cols]) * 1e-6
+    t_x = (cols - 5) / v
+    predicted = t_x + (math.exp(C) - 1) / ((ib / ia - 1) * v)
+    np.testing.assert_allclose(first, predicted, atol=1.0e-3)
+    slope = np.polyfit(cols, first, 1)[0]
+    assert slope == pytest.approx(1 / v, rel=0.01)
+
+
+def test_refractory_drop_spacing():
+    a = 100.0  # ln/s -> crossings every C/a = 2 ms
+    cfg = DVSConfig.preset("ideal", refractory_us=4500)
+    emu = DVSEmulator(1, 1, cfg)
+    emu.reset(const(0.1, 1, 1), 0)
+    times = []
+    for t in range(1000, 100_001, 1000):
+        times.extend(emu.step(const(0.1 * math.exp(a * t * 1e-6), 1, 1), t)["t"])
+    spacing = np.diff(times)
+    # drop semantics: spacing ceil(T_ref/τe)·τe = 3 · 2 ms
+    np.testing.assert_allclose(spacing, 6000, atol=2)
+    # the reference still advanced past the dropped crossings: no burst when the ramp stops
+    assert len(emu.step(const(0.1 * math.exp(a * 0.1), 1, 1), 200_000)) == 0
+
+
+def test_mismatch_is_a_fixed_pattern_reproducible_by_seed():
+    cfg = DVSConfig.preset("ideal", threshold_sigma=0.05)
+
+    def counts(seed, repeats=2):
+        emu = DVSEmulator(30, 20, cfg, seed=seed)
+        base = const(0.2, 30, 20)
+        out = []
+        for r in range(repeats):  # the same step again from a reset: thresholds are not redrawn
+            emu.reset(base, 2000 * r)
+            ev = emu.step(base * math.exp(1.1), 2000 * r + 1000)
+            out.append(event_histogram(ev, 30, 20)[0])
+        return out
+
+    a1, a2 = counts(3)
+    np.testing.assert_array_equal(a1, a2)  # same pixels, same counts on repetition
+    np.testing.assert_array_equal(a1, counts(3)[0])  # same seed
+    assert not np.array_equal(a1, counts(4)[0])  # another seed, another pattern
+    assert a1.std() > 0
+
+
+def test_long_ramp_with_mismatch_keeps_its_events():
+    cfg = DVSConfig.preset("ideal", threshold_sigma=0.03)
+    emu = DVSEmulator(50, 50, cfg, seed=0)
+    emu.reset(const(0.01, 50, 50), 0)
+    total = 0
+    for k in range(1, 301):  # 3 ln units over 300 frames
+        total += len(emu.step(const(0.01 * math.exp(0.01 * k), 50, 50), 1000 * k))
+    per_pixel = total / 2500
+    assert per_pixel == pytest.approx(3.0 / C, rel=0.06)  # ESIM's quirk would give ~2
+
+
+def test_lowpass_latency_grows_in_the_dark():
+    cfg = DVSConfig.preset("ideal", cutoff_hz=200.0, cutoff_full_level=1e-2)
+
+    def first_event_latency_us(level):
+        emu = DVSEmulator(1, 1, cfg)
+        emu.reset(const(level, 1, 1), 0)
+        for k in range(1, 2001):
+            ev = emu.step(const(level * 2.0, 1, 1), 100 * k)
+            if len(ev):
+                return ev["t"][0]
+        return math.inf
+
+    bright, dim, dark = (first_event_latency_us(v) for v in (1.0, 1e-3, 1e-4))
+    assert bright < dim < dark
+    # continuous-time prediction: t_1 = -(τ/rel)·ln(1 - C/ΔL)
+    tau = 1 / (2 * math.pi * 200.0)
+    assert bright * 1e-6 == pytest.approx(-tau * math.log(1 - C / math.log(2.0)), rel=0.1)
+
+
+def test_coordinate_order():
+    emu = DVSEmulator(6, 4, IDEAL)
+    base = const(0.5, 6, 4)
+    emu.reset(base, 0)
+    frame = base.copy()
+    frame[1, 3] = 2.0
+    ev = emu.step(frame, 1000)
+    assert set(zip(ev["x"], ev["y"])) == {(3, 1)}
+    hist = event_histogram(ev, 6, 4)
+    assert hist[0, 1, 3] == len(ev) and hist.sum() == len(ev)
+
+
+def test_deterministic_for_a_seed_and_inputs_not_mutated():
+    cfg = DVSConfig.preset("davis346")
+    rng = np.random.default_rng(0)
+    frames = [rng.uniform(0, 0.05, (20, 30)).astype(np.float32) for _ in range(5)]
+    copies = [f.copy() for f in frames]
+    runs = []
+    for _ in range(2):
+        emu = DVSEmulator(30, 20, cfg, seed=11)
+        emu.reset(frames[0], 0)
+        runs.append(np.concatenate([emu.step(f, 10_000 * (i + 1)) for i, f in enumerate(frames[1:])]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    for f, c in zip(frames, copies):
+        np.testing.assert_array_equal(f, c)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"pos_threshold": -0.1},
+        {"neg_threshold": 0.0},
+        {"refractory_us": -1},
+        {"threshold_sigma": float("nan")},
+        {"shot_noise_rate_hz": -2.0},
+        {"refractory_mode": "defer"},
+    ],
+)
+def test_bad_config_rejected(kwargs):
+    with pytest.raises(ValueError, match="DVSConfig"):
+        DVSConfig(**kwargs)
+
+
+def test_unknown_preset_and_bad_frames_rejected():
+    with pytest.raises(ValueError, match="unknown DVS preset"):
+        DVSConfig.preset("davis240x")
+    emu = emulator()
+    with pytest.raises(ValueError, match="shape"):
+        emu.reset(np.zeros((4, 3), np.float32), 0)
+    emu.reset(const(0.5), 0)
+    bad = const(0.5)
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        emu.step(bad, 10)
+    with pytest.raises(ValueError, match="negative"):
+        emu.step(const(-1.0), 10)
+    with pytest.raises(ValueError, match="not after"):
+        emu.step(const(0.5), 0)
