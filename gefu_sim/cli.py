@@ -1,0 +1,95 @@
+"""The `gefu-sim` command. Each subcommand parses its arguments here and calls one
+function of the package; user-caused errors become one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from gefu_sim import __version__
+from gefu_sim.errors import UserError
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _cmd_events(args: argparse.Namespace) -> int:
+    from gefu_sim.media import check_video_path
+    from gefu_sim.sensors import DVSConfig
+    from gefu_sim.sensors.from_video import events_video
+
+    try:
+        out = check_video_path(args.out)
+        config = DVSConfig.preset(args.preset)
+        summary = events_video(Path(args.source), out, config, fps=args.fps, seed=args.seed)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    print(json.dumps(summary) if args.json else (
+        f"wrote {summary['out']}: {summary['frames']} frames at {summary['fps']:.3g} fps, "
+        f"{summary['events']:,} events ({summary['on']:,} ON)"))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from gefu_sim.demo import sensor_demo
+
+    for path in sensor_demo(Path(args.out_dir)):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from gefu_sim.bench import sensors
+
+    suites = {"sensors": sensors.run}
+    names = list(suites) if args.suite == "all" else [args.suite]
+    for name in names:
+        print(f"== bench {name}")
+        suites[name](Path(args.out_dir), repeats=args.repeats)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gefu-sim",
+        description="Closed-loop and open-loop evaluation of GEFU event-camera steering models on highway-env.",
+    )
+    parser.add_argument("--version", action="version", version=f"gefu-sim {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("events", help="emulate DVS events for a video or a folder of frames")
+    p.add_argument("source", help="video file (.mp4, .avi, ...) or folder of images, in display (sRGB) encoding")
+    p.add_argument("--out", required=True, help="output .mp4 or .gif: grayscale | ON/OFF event frame")
+    p.add_argument("--preset", default="davis346", help="DVS preset: ideal or davis346 (default)")
+    p.add_argument("--fps", type=float, default=None, help="frame rate of a folder of images (default 30) or to override the video's")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_cmd_events)
+
+    p = sub.add_parser("demo", help="the sensor demo: a synthetic drive through the DVS and APS models")
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "media"))
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
+    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors"])
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "bench"))
+    p.add_argument("--repeats", type=int, default=5)
+    p.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except UserError as exc:
+        print(f"gefu-sim: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("gefu-sim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
