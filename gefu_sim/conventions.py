@@ -1,0 +1,38 @@
+"""Units and signs, converted in exactly one place each.
+
+Steering: labels are steering-WHEEL angles in degrees, ISO 8855 sign (positive = counter-
+clockwise = left turn), as DDD17's `steering_wheel_angle`. highway-env's steering is the road-
+wheel angle in radians, positive to the driver's right. wheel = −road_wheel · ratio.
+Lateral offsets and heading errors reported by gefu-sim are ISO too: positive = left.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+DEFAULT_STEERING_RATIO = 16.0
+
+
+def wheel_deg_from_highway_rad(steering_rad, ratio: float = DEFAULT_STEERING_RATIO):
+    """highway-env road-wheel angle (rad, + = right) → steering-wheel angle (deg, + = left)."""
+    return -np.degrees(steering_rad) * ratio
+
+
+def highway_rad_from_wheel_deg(wheel_deg, ratio: float = DEFAULT_STEERING_RATIO):
+    """Steering-wheel angle (deg, + = left) → highway-env road-wheel angle (rad, + = right)."""
+    return -np.radians(wheel_deg) / ratio
+
+
+def kmh_from_mps(speed_mps: float) -> float:
+    return speed_mps * 3.6
+
+
+def mps_from_kmh(speed_kmh: float) -> float:
+    return speed_kmh / 3.6
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap to (−π, π]."""
+    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))

@@ -1,0 +1,291 @@
+"""The gefu-sim gymnasium environment: highway-env driving seen through an emulated DAVIS.
+
+One policy step (default 20 Hz) holds the steering action over `sim_hz / policy_hz` simulator
+sub-steps (default 100 Hz). Each sub-step is rendered (dashcam or top-down, linear
+irradiance) and fed to the DVS emulator; the APS integrates the sub-frames inside its
+exposure. The observation carries the step's events as a 2×H×W count frame and the latest
+APS frame.
+
+Sub-stepping: the inner highway-env env is configured with policy_frequency ==
+simulation_frequency (one sub-step per inner step) and stepped `substeps` times by this
+wrapper (highway-env's own per-sub-step hook, AbstractEnv._automatic_rendering, fires only
+with a pygame viewer after an env.render() call each step, and is private).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from highway_env.envs.lane_keeping_env import LaneKeepingEnv
+from highway_env.envs.racetrack_env import RacetrackEnv
+
+from gefu_sim.conventions import highway_rad_from_wheel_deg, kmh_from_mps, wheel_deg_from_highway_rad, wrap_angle
+from gefu_sim.env.country_road import EGO_LANE, CountryRoadEnv
+from gefu_sim.env.expert import expert_steering_rad
+from gefu_sim.env.route import ReferenceRoute
+from gefu_sim.env.scenario import Scenario, load_scenario
+from gefu_sim.media import colour_events, gray_to_rgb, hstack_panels, label
+from gefu_sim.render.dashcam import DashcamRenderer
+from gefu_sim.render.ground import GroundMap, make_textures
+from gefu_sim.render.road_geometry import sample_network
+from gefu_sim.render.topdown import TopdownRenderer
+from gefu_sim.render.world import generate_world, in_tunnel
+from gefu_sim.sensors import APSSensor, DVSEmulator, event_histogram
+from gefu_sim.sensors.events import EVENT_DTYPE
+
+# Steering range (road-wheel rad) per task: about 1.5× what its tightest curve needs.
+STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}
+OBS_COUNT_MAX = 255  # event counts saturate at 255 in the uint8 observation
+
+
+class GefuDrivingEnv(gym.Env):
+    """Lane keeping on a highway-env road with APS + DVS observations.
+
+    Observation: Dict(aps=uint8 H×W, dvs=uint8 2×H×W event counts (ON, OFF) of the step).
+    Action: Box(−1, 1, (1,)) normalised steering, + = right (highway-env's sign).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, task: str | None = None, scenario: str | Scenario = "day", return_events: bool = False,
+                 render_mode: str | None = None) -> None:
+        self.scenario = load_scenario(scenario)
+        self.task = task or self.scenario.task
+        if self.task not in STEERING_RANGE_RAD:
+            raise ValueError(f"unknown task {self.task!r}; choose one of {', '.join(STEERING_RANGE_RAD)}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.return_events = return_events
+        self.max_steer_rad = STEERING_RANGE_RAD[self.task]
+        cam = self.scenario.camera
+        self.metadata = {**self.metadata, "render_fps": self.scenario.policy_hz}
+        self.observation_space = spaces.Dict(
+            {
+                "aps": spaces.Box(0, 255, (cam.height, cam.width), np.uint8),
+                "dvs": spaces.Box(0, OBS_COUNT_MAX, (2, cam.height, cam.width), np.uint8),
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.inner = self._make_inner()
+        self._topdown_view = None
+        self._last = None
+
+    # ------------------------------------------------------------------ construction
+    def _make_inner(self):
+        sc = self.scenario
+        common = {
+            "observation": {"type": "AttributesObservation", "attributes": ["time"]},
+            "simulation_frequency": sc.sim_hz,
+            "policy_frequency": sc.sim_hz,  # one sub-step per inner step; this wrapper holds actions
+            "duration": 1e9,
+        }
+        action = {"type": "ContinuousAction", "longitudinal": False, "lateral": True,
+                  "steering_range": [-self.max_steer_rad, self.max_steer_rad]}
+        if self.task == "racetrack":
+            return RacetrackEnv(config={**common, "action": action, "other_vehicles": sc.traffic.vehicles,
+                                        "terminate_off_road": True})
+        if self.task == "lane_keeping":
+            return LaneKeepingEnv(config={**common, "action": {**action, "dynamical": True}})
+        return CountryRoadEnv(config={
+            **common,
+            "action": action,
+            "lane_width": sc.road.lane_width_m,
+            "ego_speed": sc.speed.max_speed_mps,
+            "min_radius_m": max(50.0, sc.speed.max_speed_mps**2 / sc.road.max_lateral_accel_mps2),
+            "road_length_m": sc.speed.max_speed_mps * sc.episode_s + 600.0,
+            "vehicles_count": sc.traffic.vehicles,
+            "traffic_speed_range": [sc.traffic.speed_kmh_min / 3.6, sc.traffic.speed_kmh_max / 3.6],
+        })
+
+    def _episode_seeds(self) -> dict[str, int]:
+        seq = np.random.SeedSequence([int(self.np_random.integers(2**31)), self.scenario.road.seed])
+        return dict(zip(("inner", "road", "world", "dvs", "aps"), (int(s.generate_state(1)[0]) for s in seq.spawn(5))))
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        sc = self.scenario
+        seeds = self._episode_seeds()
+        if self.task == "country_road":
+            self.inner.config["road_seed"] = seeds["road"]
+        self.inner.reset(seed=seeds["inner"])
+        if self.task == "lane_keeping":  # its ego starts 4 m off its first lane; start centred
+            self.inner.vehicle.position = self.inner.road.network.get_lane(("c", "d", 0)).position(50, 0)
+        ego = self.inner.vehicle
+        ego.color = (255, 255, 255)
+        net = self.inner.road.network
+        start = ego.lane_index if self.task != "country_road" else ("n0", "n1", EGO_LANE)
+        self.route = ReferenceRoute(net, start)
+        self._build_renderer(net, seeds)
+        self.dvs = DVSEmulator(sc.camera.width, sc.camera.height, sc.dvs, seed=seeds["dvs"])
+        self.aps = APSSensor(sc.aps, seed=seeds["aps"])
+        self.steps = 0
+        self.t_us = 0
+        self.interventions = 0
+        self._set_speed(0.0)
+        frame = self._render_frame()
+        self.dvs.reset(frame, 0)
+        aps = self.aps.capture(frame[None], [0])
+        self._last_action = np.zeros(1, np.float32)
+        obs = {"aps": aps, "dvs": np.zeros((2, sc.camera.height, sc.camera.width), np.uint8)}
+        info = self._info(np.zeros(0, EVENT_DTYPE))
+        self._last = (obs, info)
+        return obs, info
+
+    def step(self, action):
+        sc = self.scenario
+        action = np.clip(np.asarray(action, dtype=np.float32).reshape(1), -1.0, 1.0)
+        self._last_action = action
+        frames, times, chunks = [], [], []
+        terminated = False
+        for _ in range(sc.substeps):
+            t_next_us = self.t_us + round(1e6 / sc.sim_hz)
+            self._set_speed(self.t_us * 1e-6)
+            _, _, inner_terminated, _, _ = self.inner.step(action)
+            self.t_us = t_next_us
+            frame = self._render_frame()
+            chunks.append(self.dvs.step(frame, self.t_us))
+            frames.append(frame)
+            times.append(self.t_us)
+            terminated = bool(inner_terminated or self.inner.vehicle.crashed or not self.inner.vehicle.on_road)
+            if terminated:
+                break
+        self.steps += 1
+        events = np.concatenate(chunks)
+        counts = event_histogram(events, sc.camera.width, sc.camera.height)
+        obs = {
+            "aps": self.aps.capture(np.stack(frames), times),
+            "dvs": np.minimum(counts, OBS_COUNT_MAX).astype(np.uint8),
+        }
+        info = self._info(events)
+        truncated = self.steps >= sc.max_steps and not terminated
+        half = info["lane_width_m"] / 2
+        reward = 0.0 if terminated else float(max(0.0, 1.0 - (info["lateral_offset_m"] / half) ** 2))
+        self._last = (obs, info)
+        return obs, reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._last is None:
+            return None
+        obs, info = self._last
+        return self.panel(obs, info)
+
+    def close(self) -> None:
+        if self._topdown_view is not None:
+            self._topdown_view.close()
+        if getattr(self, "_renderer", None) is not None and isinstance(self._renderer, TopdownRenderer):
+            self._renderer.close()
+        self.inner.close()
+
+    # ------------------------------------------------------------------ privileged access
+    def expert_action(self) -> np.ndarray:
+        """The expert's action for the current state, in this env's action space."""
+        s, r = self.route.lane.local_coordinates(self.inner.vehicle.position)
+        delta = expert_steering_rad(self.inner.vehicle, self.route, s, r)
+        return np.array([np.clip(delta / self.max_steer_rad, -1.0, 1.0)], np.float32)
+
+    def recenter(self) -> None:
+        """Put the car back on the reference lane's centre, aligned with it (an intervention)."""
+        v = self.inner.vehicle
+        s, _ = self.route.lane.local_coordinates(v.position)
+        v.position = np.asarray(self.route.lane.position(s, 0.0), dtype=np.float64)
+        v.heading = self.route.lane.heading_at(s)
+        v.crashed = False
+        if hasattr(v, "lateral_speed"):
+            v.lateral_speed = 0.0
+            v.yaw_rate = 0.0
+        self.interventions += 1
+
+    # ------------------------------------------------------------------ internals
+    def _set_speed(self, t_s: float) -> None:
+        self.inner.vehicle.speed = self.scenario.speed.speed_mps(t_s)
+
+    def _build_renderer(self, net, seeds) -> None:
+        sc = self.scenario
+        if sc.camera.type == "topdown":
+            if getattr(self, "_renderer", None) is None or not isinstance(self._renderer, TopdownRenderer):
+                self._renderer = TopdownRenderer(self.inner, sc.camera, sc.lighting.ambient)
+            self.world = generate_world(*self._route_edges(net, sample_network(net, 0.5)), seed=seeds["world"])
+            return
+        lanes = sample_network(net, 0.5)
+        left, right = self._route_edges(net, lanes)
+        self.world = generate_world(
+            left, right, seed=seeds["world"], lamp_spacing_m=sc.lighting.street_light_spacing_m,
+            tunnels_m=sc.road.tunnels, tunnel_route=left, tunnel_half_width_m=sc.road.lane_width_m * 1.5 + 1.5,
+        )
+        ground = GroundMap(lanes, make_textures(seeds["world"]))
+        self._renderer = DashcamRenderer(sc.camera, sc.lighting, ground, self.world)
+
+    def _route_edges(self, net, lanes):
+        """Sampled lanes of the outermost lane ids along the route (left and right)."""
+        by_index = {lane.index: lane for lane in lanes}
+        chain_l, chain_r = [], []
+        index = self.route.index
+        seen = set()
+        while index is not None and index[:2] not in seen:
+            seen.add(index[:2])
+            n = len(net.graph[index[0]][index[1]])
+            chain_l.append(by_index[(index[0], index[1], 0)])
+            chain_r.append(by_index[(index[0], index[1], n - 1)])
+            index = self.route.next_index(index)
+        return chain_l, chain_r
+
+    def _render_frame(self) -> np.ndarray:
+        v = self.inner.vehicle
+        if isinstance(self._renderer, TopdownRenderer):
+            return self._renderer.render()
+        others = [o for o in self.inner.road.vehicles if o is not v]
+        inside = bool(self.world.tunnels) and in_tunnel(self.world, v.position)
+        return self._renderer.render(v.position, v.heading, others, tunnel_inside=inside)
+
+    def _info(self, events: np.ndarray) -> dict:
+        v = self.inner.vehicle
+        s, r = self.route.update(v.position)
+        lane = self.route.lane
+        steer_rad = float(self._last_action[0]) * self.max_steer_rad if self.steps else 0.0
+        expert = self.expert_action()
+        info = {
+            "steering_wheel_deg": float(wheel_deg_from_highway_rad(steer_rad, self.scenario.steering_ratio)),
+            "expert_action": expert,
+            "expert_steering_wheel_deg": float(
+                wheel_deg_from_highway_rad(expert[0] * self.max_steer_rad, self.scenario.steering_ratio)),
+            "lateral_offset_m": float(-r),  # ISO: + = left of the lane centre
+            "heading_error_rad": float(-wrap_angle(v.heading - lane.heading_at(s))),
+            "lane_width_m": float(lane.width_at(s)),
+            "speed_kmh": float(kmh_from_mps(v.speed)),
+            "on_road": bool(v.on_road),
+            "crashed": bool(v.crashed),
+            "distance_m": float(self.route.distance_m(s)),
+            "t_s": self.t_us * 1e-6,
+            "condition": self.scenario.condition,
+            "exposure_us": int(self.aps.exposure_us),
+        }
+        if self.return_events:
+            info["events"] = events
+        return info
+
+    def topdown_image(self) -> np.ndarray:
+        """highway-env's top-down view (RGB uint8), for videos."""
+        if self._topdown_view is None:
+            cam = self.scenario.camera
+            self._topdown_view = TopdownRenderer(self.inner, cam.__class__(type="topdown", width=cam.width,
+                                                                              height=cam.height, topdown_scaling=2.5), 1.0)
+        self._topdown_view.render()
+        return self._topdown_view.viewer.get_image()
+
+    def panel(self, obs: dict, info: dict | None = None) -> np.ndarray:
+        """APS | DVS | top-down, RGB uint8, for videos and render()."""
+        h = self.scenario.camera.height
+        aps = label(gray_to_rgb(obs["aps"]), f"APS {self.scenario.name}")
+        dvs = label(colour_events(obs["dvs"]), "DVS ON blue / OFF red")
+        top = label(np.ascontiguousarray(self.topdown_image()), "top-down")
+        return hstack_panels([aps, dvs, top], h)
+
+
+def steering_wheel_to_action(wheel_deg: float, env: GefuDrivingEnv) -> float:
+    """Steering-wheel degrees (ISO, + = left) → this env's normalised action."""
+    return float(np.clip(highway_rad_from_wheel_deg(wheel_deg, env.scenario.steering_ratio) / env.max_steer_rad, -1, 1))
+
+
