@@ -115,9 +115,13 @@ class GefuDrivingEnv(gym.Env):
             self.inner.vehicle.position = self.inner.road.network.get_lane(("c", "d", 0)).position(50, 0)
         ego = self.inner.vehicle
         ego.color = (255, 255, 255)
+        paint = np.random.default_rng(seeds["world"])
+        for other in self.inner.road.vehicles:  # body albedo, seeded (renderers read v.albedo)
+            other.albedo = float(paint.uniform(0.05, 0.6))
         net = self.inner.road.network
         start = ego.lane_index if self.task != "country_road" else ("n0", "n1", EGO_LANE)
         self.route = ReferenceRoute(net, start)
+        self.route.update(ego.position)
         self._build_renderer(net, seeds)
         self.dvs = DVSEmulator(sc.camera.width, sc.camera.height, sc.dvs, seed=seeds["dvs"])
         self.aps = APSSensor(sc.aps, seed=seeds["aps"])
@@ -182,14 +186,13 @@ class GefuDrivingEnv(gym.Env):
     # ------------------------------------------------------------------ privileged access
     def expert_action(self) -> np.ndarray:
         """The expert's action for the current state, in this env's action space."""
-        s, r = self.route.lane.local_coordinates(self.inner.vehicle.position)
-        delta = expert_steering_rad(self.inner.vehicle, self.route, s, r)
+        delta = expert_steering_rad(self.inner.vehicle, self.route, self.route.s, self.route.r)
         return np.array([np.clip(delta / self.max_steer_rad, -1.0, 1.0)], np.float32)
 
     def recenter(self) -> None:
         """Put the car back on the reference lane's centre, aligned with it (an intervention)."""
         v = self.inner.vehicle
-        s, _ = self.route.lane.local_coordinates(v.position)
+        s = self.route.s
         v.position = np.asarray(self.route.lane.position(s, 0.0), dtype=np.float64)
         v.heading = self.route.lane.heading_at(s)
         v.crashed = False

@@ -30,10 +30,20 @@ def lane_curvature(route: ReferenceRoute, s: float, ahead_m: float, span_m: floa
     return wrap_angle(h1 - h0) / span_m
 
 
+def course_rad(vehicle) -> float:
+    """Direction of the velocity (rad): heading plus the slip angle. In highway-env's
+    kinematic model the slip is β = atan(tan δ / 2); the bicycle model has a lateral speed."""
+    if hasattr(vehicle, "lateral_speed"):
+        return vehicle.heading + math.atan2(float(vehicle.lateral_speed), max(float(vehicle.speed), 1e-3))
+    return vehicle.heading + math.atan(0.5 * math.tan(float(vehicle.action.get("steering", 0.0))))
+
+
 def expert_steering_rad(vehicle, route: ReferenceRoute, s: float, r: float, preview_s: float = 0.1) -> float:
-    """Road-wheel angle (rad, highway-env sign) that keeps the reference lane's centre."""
+    """Road-wheel angle (rad, highway-env sign) that keeps the reference lane's centre.
+    The heading error is taken on the course (velocity direction), which is what the
+    lateral-error dynamics integrate; the body heading differs by the slip angle."""
     v = max(float(vehicle.speed), MIN_SPEED_MPS)
-    heading_error = wrap_angle(vehicle.heading - route.heading_ahead(s, 0.0))
+    heading_error = wrap_angle(course_rad(vehicle) - route.heading_ahead(s, 0.0))
     kappa = lane_curvature(route, s, v * preview_s)
     kappa_cmd = kappa - (OMEGA_RAD_S**2 / v**2) * r - (2 * ZETA * OMEGA_RAD_S / v) * math.sin(heading_error)
     half_length = vehicle.LENGTH / 2

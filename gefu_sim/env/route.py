@@ -2,8 +2,26 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from highway_env.road.lane import CircularLane
 from highway_env.road.road import RoadNetwork
+
+
+def local_coordinates(lane, position: np.ndarray, s_hint: float | None) -> tuple[float, float]:
+    """(s, r) of position on lane. highway-env's CircularLane wraps its phase to ±π around
+    the start, so on arcs longer than half a circle s jumps back; unwrapping around the
+    previous s (s_hint) keeps it continuous."""
+    if not isinstance(lane, CircularLane) or s_hint is None:
+        return lane.local_coordinates(position)
+    delta = np.asarray(position) - lane.center
+    phi = math.atan2(delta[1], delta[0])
+    phi_hint = lane.direction * s_hint / lane.radius + lane.start_phase
+    dphi = math.atan2(math.sin(phi - phi_hint), math.cos(phi - phi_hint))
+    s = s_hint + lane.direction * dphi * lane.radius
+    r = lane.direction * (lane.radius - float(np.linalg.norm(delta)))
+    return s, r
 
 
 class ReferenceRoute:
@@ -18,6 +36,7 @@ class ReferenceRoute:
         self.index = start
         self.lane = network.get_lane(start)
         self.completed_m = 0.0  # lengths of the lanes already left behind
+        self.s, self.r = None, 0.0  # last tracked coordinates on self.lane
 
     def next_index(self, index: tuple) -> tuple | None:
         _from, _to, lane_id = index
@@ -29,14 +48,16 @@ class ReferenceRoute:
 
     def update(self, position: np.ndarray) -> tuple[float, float]:
         """Advance past finished lanes; returns (s, r) of position on the current lane."""
-        s, r = self.lane.local_coordinates(position)
+        s, r = local_coordinates(self.lane, position, self.s)
         while s > self.lane.length:
             nxt = self.next_index(self.index)
             if nxt is None:
                 break
+            overshoot = s - self.lane.length  # approximate s on the next lane
             self.completed_m += self.lane.length
             self.index, self.lane = nxt, self.network.get_lane(nxt)
-            s, r = self.lane.local_coordinates(position)
+            s, r = local_coordinates(self.lane, position, overshoot)
+        self.s, self.r = s, r
         return s, r
 
     def distance_m(self, s: float) -> float:

@@ -39,7 +39,8 @@ class SpeedProfile:
         require(self.profile in ("constant", "stop_and_go", "accelerate_brake"), "profile", self.profile,
                 "one of constant, stop_and_go, accelerate_brake")
         require(0 < self.speed_kmh <= 200, "speed_kmh", self.speed_kmh, "in (0, 200]")
-        require(0 <= self.low_kmh < self.speed_kmh, "low_kmh", self.low_kmh, "in [0, speed_kmh)")
+        require(self.profile != "accelerate_brake" or 0 <= self.low_kmh < self.speed_kmh, "low_kmh", self.low_kmh,
+                "in [0, speed_kmh) for accelerate_brake")
         require(self.cruise_s > 0, "cruise_s", self.cruise_s, "> 0")
         require(self.stop_s >= 0, "stop_s", self.stop_s, ">= 0")
         require(0 < self.accel_mps2 <= 10, "accel_mps2", self.accel_mps2, "in (0, 10]")

@@ -21,7 +21,7 @@ HEADLIGHT_FORWARD_M = 2.0  # lamps at the front bumper, from the vehicle centre
 HEADLIGHT_HEIGHT_M = 0.7
 LIGHT_RES_M = 0.5
 VEHICLE_HEIGHT_M = 1.5
-_FACES = ((0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 6, 7))  # 4 sides, top
+_FACE_INDEX = np.array([(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 6, 7)])  # 4 sides, top
 
 
 class DashcamRenderer:
@@ -44,6 +44,7 @@ class DashcamRenderer:
         self._light_map = None
         self._light_stamp = -1
         self._sun_dir = self._sun_direction()
+        self._object_distance_m = 1.5 * camera.draw_distance_m  # boxes are cheap: see them further
 
     # ---------------------------------------------------------------- precomputation
     def _make_bands(self, rows: np.ndarray):
@@ -54,8 +55,11 @@ class DashcamRenderer:
         fwd_next, _, _ = self.cam.pixel_rays(rows - 1.0, centre)
         depth_fp = np.nan_to_num(np.abs(fwd_next - fwd), nan=1e3, posinf=1e3)
         lateral_fp = dist / self.cam.focal_px
-        level = np.clip(np.floor(np.log2(np.maximum(lateral_fp / res, 1.0))), 0, 8).astype(int)
-        n_sub = np.clip(np.ceil(depth_fp / (res * 2.0**level)), 1, 12).astype(int)
+        # level from the geometric-mean footprint (a little lateral blur far away), the rest of
+        # the depth footprint covered by up to 4 sub-rows
+        level = np.clip(np.floor(np.log2(np.maximum(np.sqrt(lateral_fp * depth_fp) / res, 1.0))), 0, 8).astype(int)
+        # powers of two keep the number of bands (one remap each) small
+        n_sub = (2 ** np.clip(np.ceil(np.log2(np.maximum(depth_fp / (res * 2.0**level), 1.0))), 0, 2)).astype(int)
         bands, start = [], 0
         for i in range(1, len(rows) + 1):
             if i == len(rows) or (level[i], n_sub[i]) != (level[start], n_sub[start]):
@@ -84,7 +88,10 @@ class DashcamRenderer:
         d = np.sqrt(d2)
         az = np.arctan2(right, dx)
         depression = np.degrees(np.arctan2(HEADLIGHT_HEIGHT_M, np.sqrt(dx**2 + right**2)))
-        lobe = np.exp(-((np.degrees(az) / lt.headlight_spread_deg) ** 2)) * np.clip((depression - 0.3) / 1.2, 0, 1)
+        # Low beam: aimed ~1.5° down (10–40 m ahead), cut off above 0.3° below horizontal.
+        vertical = np.where(depression < 1.5, np.clip((depression - 0.3) / 1.2, 0, 1),
+                            np.exp(-(((depression - 1.5) / 2.5) ** 2)))
+        lobe = np.exp(-((np.degrees(az) / lt.headlight_spread_deg) ** 2)) * vertical
         e = lt.headlight_intensity * lobe * (HEADLIGHT_HEIGHT_M / d) / d2
         return np.nan_to_num(np.where(dx > 0, e, 0.0)).astype(np.float32)
 
@@ -195,66 +202,76 @@ class DashcamRenderer:
         self._light_map = e.astype(np.float32)
         self._light_stamp = g.redraws
 
-    def _light_at(self, xy: np.ndarray) -> float:
-        """World illuminance (no headlights) at one point."""
+    def _light_at(self, xy: np.ndarray):
+        """World illuminance (no headlights) at points (..., 2)."""
         if self._light_map is None:
-            return self.lighting.ambient
-        g = self.ground
-        i, j = ((np.asarray(xy) - g.origin) / LIGHT_RES_M).astype(int)
+            return np.full(np.shape(xy)[:-1], self.lighting.ambient) if np.ndim(xy) > 1 else self.lighting.ambient
         n = self._light_map.shape[0]
-        return float(self._light_map[min(max(j, 0), n - 1), min(max(i, 0), n - 1)])
+        ij = np.clip(((np.asarray(xy) - self.ground.origin) / LIGHT_RES_M).astype(int), 0, n - 1)
+        return self._light_map[ij[..., 1], ij[..., 0]]
 
     # ---------------------------------------------------------------- boxes and quads
     def _project_faces(self, corners_xyz: np.ndarray, cam_xy, heading, shade_fn) -> list:
         """corners_xyz: (N, 8, 3) world corners (bottom 4 then top 4, counter-clockwise seen
-        from above in highway-env's frame). Returns (depth, int polygon, radiance) per
-        visible face, culled to the image and the draw distance."""
+        from above). Returns (depth, int polygon, radiance) per face that faces the camera,
+        for boxes wholly in front of the near plane and overlapping the image.
+        shade_fn(box_idx (M,), unit_normals (M, 3), depths (M,)) -> radiance (M,)."""
         if len(corners_xyz) == 0:
             return []
         f, r = car_frame(corners_xyz[..., :2], cam_xy, heading)
-        up = corners_xyz[..., 2] - self.config.height_m
-        x, y, z = self.cam.to_camera(f, r, up)
-        out = []
+        x, y, z = self.cam.to_camera(f, r, corners_xyz[..., 2] - self.config.height_m)
+        keep = np.flatnonzero(z.min(1) > PinholeCamera.NEAR_M)
+        if keep.size == 0:
+            return []
+        u, v = self.cam.project((x[keep], y[keep], z[keep]))
+        on_image = (u.max(1) >= 0) & (u.min(1) < self.config.width) & (v.max(1) >= 0) & (v.min(1) < self.config.height)
+        keep, u, v = keep[on_image], u[on_image], v[on_image]
+        if keep.size == 0:
+            return []
+        quads = corners_xyz[keep][:, _FACE_INDEX]  # (N, 5, 4, 3)
+        centre = quads.mean(2)
+        normal = np.cross(quads[:, :, 1] - quads[:, :, 0], quads[:, :, 3] - quads[:, :, 0])
         cam3 = np.array([cam_xy[0], cam_xy[1], self.config.height_m])
-        for n in range(len(corners_xyz)):
-            if z[n].min() <= PinholeCamera.NEAR_M:
-                continue
-            u, v = self.cam.project((x[n], y[n], z[n]))
-            if u.max() < 0 or u.min() >= self.config.width or v.max() < 0 or v.min() >= self.config.height:
-                continue
-            pts = np.stack([u, v], 1)
-            for fi, face in enumerate(_FACES):
-                quad = corners_xyz[n, list(face)]
-                centre = quad.mean(0)
-                normal = np.cross(quad[1] - quad[0], quad[3] - quad[0])
-                if np.dot(normal, cam3 - centre) <= 0:
-                    continue
-                depth = float(np.linalg.norm(centre - cam3))
-                value = shade_fn(n, normal / (np.linalg.norm(normal) + 1e-12), depth, fi)
-                out.append((depth, np.rint(pts[list(face)] * 16).astype(np.int32), value))
-        return out
+        to_cam = cam3 - centre
+        box_i, face_i = np.nonzero(np.einsum("nfk,nfk->nf", normal, to_cam) > 0)
+        if box_i.size == 0:
+            return []
+        depth = np.linalg.norm(to_cam[box_i, face_i], axis=1)
+        unit = normal[box_i, face_i]
+        unit = unit / (np.linalg.norm(unit, axis=1, keepdims=True) + 1e-12)
+        values = shade_fn(keep[box_i], unit, depth)
+        pts = np.rint(np.stack([u, v], -1) * 16).astype(np.int32)[:, _FACE_INDEX]  # (N, 5, 4, 2)
+        return list(zip(depth.tolist(), pts[box_i, face_i], values.tolist()))
 
     def _select(self, centres: np.ndarray, cam_xy, heading, radius: np.ndarray) -> np.ndarray:
         f, r = car_frame(centres, cam_xy, heading)
         half = math.tan(math.radians(self.config.hfov_deg) / 2)
-        return np.flatnonzero((f + radius > 1.0) & (f - radius < self.config.draw_distance_m) & (np.abs(r) < f * half + radius + 2))
+        return np.flatnonzero((f + radius > 1.0) & (f - radius < self._object_distance_m) & (np.abs(r) < f * half + radius + 2))
 
-    def _face_radiance(self, albedo: float, normal: np.ndarray, depth: float, at_xy: np.ndarray) -> float:
+    def _face_radiance(self, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray, at_xy: np.ndarray,
+                       emission: np.ndarray | float = 0.0) -> np.ndarray:
+        """Radiance of box faces: albedo × (world light × sun/sky shading + headlights) +
+        emission, through fog, fading into the horizon sky towards the object draw distance
+        (so nothing pops into view)."""
         lt = self.lighting
-        e = self._light_at(at_xy) * (0.35 + 0.65 * max(0.0, float(normal @ self._sun_dir)))
+        e = self._light_at(at_xy) * (0.35 + 0.65 * np.maximum(0.0, normal @ self._sun_dir))
         if self._head is not None:
-            e += lt.headlight_intensity * 0.3 / max(depth, 2.0) ** 2
-        t = math.exp(-3.912 * depth / lt.visibility_m)
-        return albedo * e * t + lt.airlight * (1 - t)
+            e = e + lt.headlight_intensity * 0.3 / np.maximum(depth, 2.0) ** 2
+        t = np.exp(-3.912 * depth / lt.visibility_m)
+        far = self._object_distance_m
+        fade = np.clip((far - depth) / (0.3 * far), 0.0, 1.0)
+        own = albedo * e + emission
+        return (own * fade + self._sky[int(max(self.cam.horizon_row, 0)), 0] * (1 - fade)) * t + lt.airlight * (1 - t)
 
     def _box_faces(self, boxes: Boxes, cam_xy, heading) -> list:
         idx = self._select(boxes.centre, cam_xy, heading, boxes.size[:, :2].max(1))
         if idx.size == 0:
             return []
-        corners = box_corners(boxes.centre[idx], boxes.heading[idx], boxes.size[idx])
+        corners = box_corners(boxes.centre[idx], boxes.heading[idx], boxes.size[idx], boxes.base[idx])
         return self._project_faces(
             corners, cam_xy, heading,
-            lambda n, normal, depth, fi: self._face_radiance(boxes.albedo[idx[n]], normal, depth, boxes.centre[idx[n]]),
+            lambda n, normal, depth: self._face_radiance(boxes.albedo[idx[n]], normal, depth, boxes.centre[idx[n]],
+                                                         boxes.emission[idx[n]]),
         )
 
     def _vehicle_faces(self, vehicles, cam_xy, heading) -> list:
@@ -263,8 +280,8 @@ class DashcamRenderer:
         centre = np.array([v.position for v in vehicles])
         heads = np.array([v.heading for v in vehicles])
         size = np.array([[v.LENGTH, v.WIDTH, VEHICLE_HEIGHT_M] for v in vehicles])
-        albedo = np.array([0.05 + 0.5 * (hash(id(v)) % 97) / 97 for v in vehicles])
-        boxes = Boxes(centre, heads, size, albedo)
+        albedo = np.array([getattr(v, "albedo", 0.3) for v in vehicles])  # set by the env per episode
+        boxes = Boxes.standing(centre, heads, size, albedo)
         faces = self._box_faces(boxes, cam_xy, heading)
         if self.lighting.headlights:  # rear lamps: emissive patches on the rear faces
             faces += self._rear_lamps(boxes, cam_xy, heading)
@@ -279,7 +296,7 @@ class DashcamRenderer:
             lamps = back + np.array([[-s, c]]) * np.array([[-0.7], [0.7]])
             size = np.tile([[0.05, 0.35, 0.2]], (2, 1))
             corners = box_corners(lamps, np.full(2, boxes.heading[i]), size, z0=0.8)
-            out += self._project_faces(corners, cam_xy, heading, lambda n, normal, depth, fi: 0.5)
+            out += self._project_faces(corners, cam_xy, heading, lambda n, normal, depth: np.full(len(n), 0.5))
         return out
 
     def _tunnel_faces(self, cam_xy, heading) -> list:
@@ -348,15 +365,17 @@ class DashcamRenderer:
         image[kr0 - r0 : kr1 - r0, kc0 - c0 : kc1 - c0] += self._glare[kr0:kr1, kc0:kc1]
 
 
-def box_corners(centre: np.ndarray, heading: np.ndarray, size: np.ndarray, z0: float = 0.0) -> np.ndarray:
-    """(N, 8, 3) corners: bottom face then top face, each in the same rotational order."""
+def box_corners(centre: np.ndarray, heading: np.ndarray, size: np.ndarray, z0: np.ndarray | float = 0.0) -> np.ndarray:
+    """(N, 8, 3) corners: bottom face (at height z0) then top face, same rotational order."""
+    z0 = np.broadcast_to(np.asarray(z0, dtype=float), (len(centre),))[:, None, None]
     c, s = np.cos(heading), np.sin(heading)
     hl, hw = size[:, 0] / 2, size[:, 1] / 2
     local = np.stack([np.stack([hl, -hw], 1), np.stack([hl, hw], 1), np.stack([-hl, hw], 1), np.stack([-hl, -hw], 1)], 1)
     xy = centre[:, None, :] + np.stack([local[..., 0] * c[:, None] - local[..., 1] * s[:, None],
                                          local[..., 0] * s[:, None] + local[..., 1] * c[:, None]], -1)
-    bottom = np.concatenate([xy, np.full(xy.shape[:2] + (1,), z0)], -1)
-    top = np.concatenate([xy, (z0 + size[:, 2])[:, None, None] * np.ones(xy.shape[:2] + (1,))], -1)
+    ones = np.ones(xy.shape[:2] + (1,))
+    bottom = np.concatenate([xy, z0 * ones], -1)
+    top = np.concatenate([xy, (z0 + size[:, 2][:, None, None]) * ones], -1)
     return np.concatenate([bottom, top], 1)
 
 

@@ -41,8 +41,10 @@ def periodic_noise(size: int, beta: float, rng: np.random.Generator, min_period_
 def make_textures(seed: int, tile_px: int = 512) -> dict[str, np.ndarray]:
     """Asphalt and verge albedo tiles (uint8 codes), seeded and world-periodic."""
     rng = np.random.default_rng(seed)
-    asphalt = 0.09 + 0.012 * periodic_noise(tile_px, 0.3, rng) + 0.012 * periodic_noise(tile_px, 1.6, rng)
-    verge = 0.13 + 0.035 * periodic_noise(tile_px, 1.4, rng) + 0.02 * periodic_noise(tile_px, 0.5, rng)
+    # Contrast of a few per cent (asphalt grain, patches; grass): visible texture and optical
+    # flow, but most of it below the DVS threshold, as on real roads.
+    asphalt = 0.09 + 0.004 * periodic_noise(tile_px, 0.3, rng) + 0.008 * periodic_noise(tile_px, 1.6, rng)
+    verge = 0.13 + 0.025 * periodic_noise(tile_px, 1.4, rng) + 0.008 * periodic_noise(tile_px, 0.5, rng)
     return {"asphalt": albedo_code(asphalt), "verge": albedo_code(verge)}
 
 

@@ -28,10 +28,26 @@ class Boxes:
     heading: np.ndarray  # (N,) rad
     size: np.ndarray  # (N, 3) length, width, height m
     albedo: np.ndarray  # (N,)
+    emission: np.ndarray  # (N,) radiance emitted (lamps), added to the reflected light
+    base: np.ndarray  # (N,) height of the bottom face above the ground, m
+
+    FIELDS = ("centre", "heading", "size", "albedo", "emission", "base")
 
     @classmethod
     def empty(cls) -> "Boxes":
-        return cls(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)), np.zeros(0))
+        return cls(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0))
+
+    @classmethod
+    def standing(cls, centre, heading, size, albedo, emission=None, base=None) -> "Boxes":
+        n = len(centre)
+        return cls(np.asarray(centre, float).reshape(n, 2), np.asarray(heading, float).reshape(n),
+                   np.asarray(size, float).reshape(n, 3), np.asarray(albedo, float).reshape(n),
+                   np.zeros(n) if emission is None else np.broadcast_to(emission, (n,)).astype(float),
+                   np.zeros(n) if base is None else np.broadcast_to(base, (n,)).astype(float))
+
+    @classmethod
+    def concatenate(cls, parts: list["Boxes"]) -> "Boxes":
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in cls.FIELDS))
 
 
 @dataclass
@@ -73,6 +89,8 @@ def generate_world(
     tunnels_m: tuple = (),
     tunnel_route: list[SampledLane] | None = None,
     tunnel_half_width_m: float = 6.0,
+    lamp_height_m: float = 8.0,
+    lamp_radiance: float = 2.0,
 ) -> WorldContent:
     """Scenery along a route. left_route / right_route: the route's leftmost and rightmost
     lanes (sampled), whose outer edges the objects stand beside."""
@@ -97,7 +115,7 @@ def generate_world(
             heads.append(heading[idx] + (rng.uniform(-0.3, 0.3, n) if kind == "building" else 0.0))
             sizes.append(size)
             albedos.append(rng.uniform(a0, a1, n))
-    objects = Boxes(np.concatenate(centres), np.concatenate(heads), np.concatenate(sizes), np.concatenate(albedos))
+    objects = Boxes.standing(np.concatenate(centres), np.concatenate(heads), np.concatenate(sizes), np.concatenate(albedos))
 
     lamps = np.zeros((0, 2))
     if lamp_spacing_m > 0:
@@ -106,6 +124,12 @@ def generate_world(
         idx = np.clip(np.searchsorted(dist, positions), 0, len(dist) - 1)
         normal = np.stack([-np.sin(heading[idx]), np.cos(heading[idx])], axis=1)
         lamps = edge[idx] + normal * 1.0
+        n = len(lamps)
+        poles = Boxes.standing(lamps, heading[idx], np.tile([0.2, 0.2, lamp_height_m], (n, 1)), np.full(n, 0.3))
+        # lamp heads: a bright box reaching over the road's edge from the pole's top
+        lamp_heads = Boxes.standing(lamps - normal * 1.5, heading[idx], np.tile([0.6, 3.0, 0.25], (n, 1)),
+                                    np.full(n, 0.3), emission=lamp_radiance, base=lamp_height_m - 0.25)
+        objects = Boxes.concatenate([objects, poles, lamp_heads])
 
     tunnels = []
     if tunnels_m:

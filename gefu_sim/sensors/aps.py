@@ -19,6 +19,7 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
+_RESPONSE_STEPS = 1 << 16
 
 @dataclass(frozen=True)
 class APSConfig:
@@ -88,6 +89,9 @@ class APSSensor:
         self.reset()
 
     def reset(self) -> None:
+        # Response curve as a lookup table over a 16-bit ADC-like grid (pow per pixel is slow).
+        grid = np.linspace(0.0, 1.0, _RESPONSE_STEPS)
+        self._response = np.rint(255.0 * grid ** self.config.response_gamma).astype(np.uint8)
         self._rng = np.random.default_rng(self._seed)
         self.exposure_us = int(self.config.exposure_us)
         self._last_t_us: int | None = None
@@ -121,7 +125,7 @@ class APSSensor:
         noise = self._rng.standard_normal(electrons.shape, dtype=np.float32)
         measured = electrons + noise * np.sqrt(electrons + np.float32(cfg.read_noise_electrons**2))
         fraction = np.clip(measured * np.float32(1.0 / cfg.full_well_electrons), 0.0, 1.0)
-        image = np.rint(255.0 * fraction ** np.float32(cfg.response_gamma)).astype(np.uint8)
+        image = self._response[(fraction * np.float32(_RESPONSE_STEPS - 1) + np.float32(0.5)).astype(np.intp)]
 
         if cfg.exposure_mode == "auto":
             self._adapt(float(fraction.mean()), t_end)
