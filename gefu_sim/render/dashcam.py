@@ -55,11 +55,12 @@ class DashcamRenderer:
         fwd_next, _, _ = self.cam.pixel_rays(rows - 1.0, centre)
         depth_fp = np.nan_to_num(np.abs(fwd_next - fwd), nan=1e3, posinf=1e3)
         lateral_fp = dist / self.cam.focal_px
-        # level from the geometric-mean footprint (a little lateral blur far away), the rest of
-        # the depth footprint covered by up to 4 sub-rows
-        level = np.clip(np.floor(np.log2(np.maximum(np.sqrt(lateral_fp * depth_fp) / res, 1.0))), 0, 8).astype(int)
-        # powers of two keep the number of bands (one remap each) small
-        n_sub = (2 ** np.clip(np.ceil(np.log2(np.maximum(depth_fp / (res * 2.0**level), 1.0))), 0, 2)).astype(int)
+        # Anisotropic filtering: the mip level follows the lateral footprint (so lane markings
+        # keep their width), up to 8 sub-rows cover the longer footprint along the depth; only
+        # where that is not enough does the level rise further.
+        footprint = np.maximum(lateral_fp, depth_fp / 8)
+        level = np.clip(np.floor(np.log2(np.maximum(footprint / res, 1.0))), 0, 8).astype(int)
+        n_sub = (2 ** np.clip(np.ceil(np.log2(np.maximum(depth_fp / (res * 2.0**level), 1.0))), 0, 3)).astype(int)
         bands, start = [], 0
         for i in range(1, len(rows) + 1):
             if i == len(rows) or (level[i], n_sub[i]) != (level[start], n_sub[start]):
