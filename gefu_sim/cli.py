@@ -33,16 +33,55 @@ def _cmd_events(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from gefu_sim.demo import sensor_demo
+    from gefu_sim.env.preview import demo
 
-    for path in sensor_demo(Path(args.out_dir)):
+    for path in sensor_demo(Path(args.out_dir)) + demo(Path(args.out_dir), seed=args.seed):
         print(f"wrote {path}")
     return 0
 
 
-def _cmd_bench(args: argparse.Namespace) -> int:
-    from gefu_sim.bench import sensors
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from gefu_sim.env.scenario import load_scenario, scenario_names
 
-    suites = {"sensors": sensors.run}
+    rows = []
+    for name in scenario_names():
+        try:
+            sc = load_scenario(name)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        rows.append({"name": name, "task": sc.task, "description": sc.description})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        width = max(len(r["name"]) for r in rows)
+        for r in rows:
+            print(f"{r['name']:<{width}}  {r['task']:<12}  {r['description']}")
+    return 0
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from gefu_sim.env.preview import render_video, still
+    from gefu_sim.env.scenario import load_scenario
+    from gefu_sim.media import check_video_path
+
+    try:
+        scenario = load_scenario(args.scenario)
+        out = Path(args.out)
+        if out.suffix.lower() == ".png":
+            print(f"wrote {still(scenario, args.seconds, out, args.seed)}")
+            return 0
+        check_video_path(out)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    summary = render_video(scenario, args.seconds, out, args.seed)
+    print(f"wrote {summary['out']}: {summary['frames']} frames ({summary['seconds']:.1f} s) of {summary['scenario']}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from gefu_sim.bench import env, sensors
+
+    suites = {"sensors": sensors.run, "env": env.run}
     names = list(suites) if args.suite == "all" else [args.suite]
     for name in names:
         print(f"== bench {name}")
@@ -67,12 +106,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_events)
 
-    p = sub.add_parser("demo", help="the sensor demo: a synthetic drive through the DVS and APS models")
+    p = sub.add_parser("demo", help="sensor demo, a still of every scenario and a night video (results/media/)")
     p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "media"))
+    p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_demo)
 
+    p = sub.add_parser("scenarios", help="list the closed-loop conditions in envs/")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_scenarios)
+
+    p = sub.add_parser("render", help="drive a scenario with the expert and write APS | DVS | top-down")
+    p.add_argument("--scenario", default="day", help="a name from `gefu-sim scenarios` or a .toml path")
+    p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--out", required=True, help=".gif or .mp4 video, or .png for one still at the end")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_render)
+
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
-    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors"])
+    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env"])
     p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "bench"))
     p.add_argument("--repeats", type=int, default=5)
     p.set_defaults(func=_cmd_bench)

@@ -24,7 +24,7 @@ def sensor_demo(out_dir: Path, n_frames: int = 120, seed: int = 0) -> list[Path]
         aps = APSSensor(APSConfig(exposure_mode="auto"), seed=seed)
         dvs.reset(frames[0] * gain, 0)
         panels = []
-        for k in tqdm(range(5, n_frames, 5), desc=f"demo {name}", unit="step"):
+        for k in tqdm(range(5, n_frames, 5), desc=f"sensor demo, {name}", unit="step"):
             sub = frames[k - 4 : k + 1] * gain  # 5 sub-frames at 100 Hz = one 50 ms policy step
             times = (np.arange(k - 4, k + 1)) * SUBSTEP_US
             ev = np.concatenate([dvs.step(f, t) for f, t in zip(sub, times) if t > (k - 5) * SUBSTEP_US])

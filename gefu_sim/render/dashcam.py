@@ -61,11 +61,15 @@ class DashcamRenderer:
         footprint = np.maximum(lateral_fp, depth_fp / 8)
         level = np.clip(np.floor(np.log2(np.maximum(footprint / res, 1.0))), 0, 8).astype(int)
         n_sub = (2 ** np.clip(np.ceil(np.log2(np.maximum(depth_fp / (res * 2.0**level), 1.0))), 0, 3)).astype(int)
+        # Near the horizon every row has its own level; rows whose footprint needs level >= 3
+        # share one band at the coarsest level among them (each band costs a remap call).
+        level = np.where(level >= 3, level.max(), level)
+        n_sub = np.where(level >= 3, n_sub.max(), n_sub)
         bands, start = [], 0
         for i in range(1, len(rows) + 1):
             if i == len(rows) or (level[i], n_sub[i]) != (level[start], n_sub[start]):
                 r = rows[start:i]
-                k = n_sub[start]
+                k = int(n_sub[start])
                 sub = (r[None, :] + (np.arange(k)[:, None] + 0.5) / k - 0.5).reshape(-1)
                 f, rt, _ = self.cam.pixel_rays(sub[:, None], np.arange(self.config.width)[None, :])
                 bands.append((start, i, int(level[start]), k, f.astype(np.float32), rt.astype(np.float32)))

@@ -7,7 +7,8 @@ is stable under motion. Sampling picks a mip level per image row from the pixel'
 footprint and supersamples along depth (anisotropic filtering), so distant texture does
 not alias into spurious DVS events.
 
-Albedo is stored as uint8 code = 255·√albedo (finer steps in the dark asphalt).
+Albedo is drawn as uint8 code = 255·√albedo (finer steps in the dark asphalt, antialiased
+markings) and kept as linear float32 for sampling.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from gefu_sim.render.road_geometry import SampledLane
 
 STRIPE_SPACING_M, STRIPE_LENGTH_M = 4.33, 3.0  # highway-env's LaneGraphics values
 MARKING_ALBEDO = 0.6
-ALBEDO_LUT = (np.arange(256, dtype=np.float32) / 255.0) ** 2
 
 
 def albedo_code(albedo: np.ndarray | float) -> np.ndarray:
@@ -103,7 +103,11 @@ class GroundMap:
             cv2.polylines(albedo, marks_solid, False, code, thickness, cv2.LINE_AA, shift=4)
         if marks_dash:
             cv2.polylines(albedo, marks_dash, False, code, thickness, cv2.LINE_AA, shift=4)
-        self.pyramid = [albedo]
+        # Linear albedo as float32 for sampling: remap costs the same as on uint8 and the
+        # per-frame decoding disappears.
+        linear = albedo.astype(np.float32)
+        linear = cv2.multiply(linear, linear, scale=1.0 / 255.0**2)
+        self.pyramid = [linear]
         while min(self.pyramid[-1].shape) > 64:
             self.pyramid.append(cv2.pyrDown(self.pyramid[-1]))
         self.redraws += 1
@@ -120,8 +124,7 @@ class GroundMap:
         if level:
             mx = (mx + np.float32(0.5)) * scale - np.float32(0.5)
             my = (my + np.float32(0.5)) * scale - np.float32(0.5)
-        code = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return ALBEDO_LUT[code]
+        return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _tiled(tile: np.ndarray, ij0: np.ndarray, n: int) -> np.ndarray:
