@@ -182,3 +182,11 @@ def test_stop_and_go_silences_the_dvs_at_standstill_with_the_ideal_preset():
         (standing if info["speed_kmh"] == 0 else moving).append(int(obs["dvs"].sum()))
     assert len(standing) > 20 and max(moving) > 100
     assert standing[1:] == [0] * (len(standing) - 1)  # from the first full step at rest: silence
+
+
+@pytest.mark.parametrize("name, steps", [("day", 300), ("racetrack", 300), ("lane_keeping", 200)])
+def test_expert_keeps_the_lane(name, steps):
+    frames = run(make_env(name), steps, seed=1)
+    offsets = np.abs([i["lateral_offset_m"] for _, i in frames])
+    assert len(frames) == steps + 1 and all(i["on_road"] for _, i in frames)
+    assert offsets.mean() < 0.3 and offsets.max() < 1.2
