@@ -190,3 +190,15 @@ def test_expert_keeps_the_lane(name, steps):
     offsets = np.abs([i["lateral_offset_m"] for _, i in frames])
     assert len(frames) == steps + 1 and all(i["on_road"] for _, i in frames)
     assert offsets.mean() < 0.3 and offsets.max() < 1.2
+
+
+def test_ground_texture_is_world_locked_across_map_redraws():
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0, 0], [500, 0], width=3.5, line_types=(LineType.CONTINUOUS, LineType.STRIPED)))
+    ground = GroundMap(sample_network(net, 0.5), make_textures(3))
+    r = DashcamRenderer(CameraConfig(), LightingConfig(), ground, WorldContent())
+    first = r.render(np.array([100.0, 1.75]), 0.0)
+    ground._draw(np.array([113.37, 1.75]))  # redraw around another centre, still within reach
+    again = r.render(np.array([100.0, 1.75]), 0.0)
+    assert ground.redraws == 2  # the render used the shifted map
+    np.testing.assert_allclose(again, first, atol=1e-4)
