@@ -132,9 +132,9 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from gefu_sim.bench import env, sensors
+    from gefu_sim.bench import data, env, sensors
 
-    suites = {"sensors": sensors.run, "env": env.run}
+    suites = {"sensors": sensors.run, "env": env.run, "data": data.run}
     names = list(suites) if args.suite == "all" else [args.suite]
     for name in names:
         print(f"== bench {name}")
@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.set_defaults(func=_cmd_dataset)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
-    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env"])
+    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data"])
     p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "bench"))
     p.add_argument("--repeats", type=int, default=5)
     p.set_defaults(func=_cmd_bench)

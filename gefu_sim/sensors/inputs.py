@@ -57,11 +57,13 @@ class EventStatsAccumulator:
         self._sumsq = np.zeros(2)
 
     def update(self, counts: np.ndarray) -> None:
+        """Add one (2, H, W) frame or a batch (N, 2, H, W) of count frames."""
         for c in range(2):
-            nz = counts[..., c, :, :][counts[..., c, :, :] > 0].astype(np.float64)
+            plane = counts[..., c, :, :]
+            nz = plane[plane > 0].astype(np.int64)
             self._n[c] += nz.size
-            self._sum[c] += nz.sum()
-            self._sumsq[c] += np.square(nz).sum()
+            self._sum[c] += float(nz.sum())
+            self._sumsq[c] += float(np.square(nz).sum())
 
     def finish(self) -> EventScaling:
         n = np.maximum(self._n, 1)

@@ -1,0 +1,281 @@
+"""DDD17 format round trip, padding, clocks, rotation, protocol, cache and bad input."""
+
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from gefu_sim.data.cache import Cache, build_cache
+from gefu_sim.data.ddd17_format import BLOCK_ROWS, CHUNK_ROWS, DEVICE_WRAP_US, DVS_SHAPE, EXPORT_SIGNALS, HEADER, SIGNALS
+from gefu_sim.data.protocol import DROPPED, TEST, TRAIN, AugmentConfig, LabelScaling, ProtocolConfig, augment, balance, split_codes
+from gefu_sim.data.reader import DataError, ExportRecording, RawRecording
+from gefu_sim.data.torch_dataset import CacheDataset
+from gefu_sim.data.writer import RawWriter
+from gefu_sim.sensors.events import make_events
+from gefu_sim.sensors.inputs import EventStatsAccumulator, InputSpec, crop
+
+H, W = DVS_SHAPE
+
+
+def synthetic_recording(path, seconds=3.0, device_origin_us=5_000_000, seed=0, condition="test", frame_hz=20,
+                        events_per_packet=40):
+    """Events every 10 ms, frames at frame_hz, 128-sample signals; returns what was written."""
+    rng = np.random.default_rng(seed)
+    w = RawWriter(path, device_origin_us=device_origin_us, extra={"condition": condition})
+    events, frames = [], []
+    n_packets = int(seconds * 100)
+    for k in range(n_packets):
+        t = np.sort(rng.integers(k * 10_000, (k + 1) * 10_000, events_per_packet))
+        ev = make_events(rng.integers(0, W, len(t)), rng.integers(0, H, len(t)), t, rng.random(len(t)) < 0.5)
+        w.add_events(ev, device_origin_us)
+        events.append(ev)
+        if (k + 1) % (100 // frame_hz) == 0:
+            img = rng.integers(0, 256, DVS_SHAPE, dtype=np.uint8)
+            w.add_frame(img, (k + 1) * 10_000, 3000, device_origin_us)
+            frames.append(((k + 1) * 10_000 + device_origin_us, img))
+    n_sig = CHUNK_ROWS * max(1, int(seconds * 43) // CHUNK_ROWS)
+    t_sig = device_origin_us + np.linspace(0, seconds * 1e6, n_sig, endpoint=False).astype(np.int64)
+    steer = 30 * np.sin(np.linspace(0, 6, n_sig))
+    for t, s in zip(t_sig, steer):
+        for name in SIGNALS:  # all 21, as export.py opens 17 of them
+            w.add_signal(name, int(t), 0.0)
+        w._signals["steering_wheel_angle"][-1] = (w.host_us(int(t)), float(s))
+        w._signals["vehicle_speed"][-1] = (w.host_us(int(t)), 30 + 10 * np.cos(s / 30))
+    summary = w.close()
+    ev = np.concatenate(events)
+    ev["t"] += device_origin_us
+    return summary, ev, frames, (w.host_us(int(t_sig[0])), steer)
+
+
+def read_all(rec):
+    evs, frames = [], []
+    for kind, item, _ in rec.stream():
+        (evs if kind == "events" else frames).append(item)
+    return np.concatenate(evs), frames
+
+
+def test_round_trip_is_bit_exact(tmp_path):
+    summary, ev, frames, (_, steer) = synthetic_recording(tmp_path / "r.hdf5")
+    rec = RawRecording(tmp_path / "r.hdf5")
+    got, got_frames = read_all(rec)
+    np.testing.assert_array_equal(got, ev)
+    assert len(got_frames) == len(frames)
+    for (ta, a), (tb, b) in zip(got_frames, frames):
+        assert ta == tb
+        np.testing.assert_array_equal(a, b)
+    t, v = rec.signals["steering_wheel_angle"]
+    np.testing.assert_array_equal(v, steer)
+    assert sorted(rec.signals) == sorted(SIGNALS)
+    assert rec.condition == "test" and summary["events"] == len(ev)
+
+
+def test_layout_padding_and_packets_match_the_ddd17_recorder(tmp_path):
+    synthetic_recording(tmp_path / "r.hdf5", seconds=1.37)
+    with h5py.File(tmp_path / "r.hdf5") as h5:
+        data, stamps = h5["dvs/data"], h5["dvs/timestamp"][:]
+        assert data.chunks == (CHUNK_ROWS, 3) and data.maxshape == (None, 3)
+        assert data.shape[0] % BLOCK_ROWS == 0
+        valid = int(np.flatnonzero(stamps)[-1]) + 1
+        assert valid % CHUNK_ROWS == 0 and data.shape[0] - valid >= CHUNK_ROWS  # an empty block at the end
+        assert all(len(c) == 0 for c in data[valid][:])
+        host0 = data[0][0]
+        assert int(host0.tobytes()) == stamps[0]  # ASCII decimal host time in column 0
+        etype, esource, esize, eoffset, eoverflow, cap, num, val = HEADER.unpack(data[0][1].tobytes())
+        assert (etype, esource, esize, eoffset, eoverflow) == (1, 1, 8, 4, 0) and cap == num == val
+        kinds = {HEADER.unpack(data[i][1].tobytes())[:3] for i in range(valid)}
+        assert (2, 1, 179_956) in kinds and (3, 1, 36) in kinds  # frames, and IMU6 padding packets
+        for name in SIGNALS:
+            sig = h5[name]["data"]
+            n = int(np.flatnonzero(sig[:, 0])[-1]) + 1
+            assert n % CHUNK_ROWS == 0 and sig.shape[0] % BLOCK_ROWS == 0 and sig.shape[0] > n
+
+
+def test_device_clock_wrap_is_unwrapped(tmp_path):
+    origin = DEVICE_WRAP_US - 1_000_000  # the 31-bit counter wraps 1 s into the recording
+    _, ev, frames, _ = synthetic_recording(tmp_path / "w.hdf5", seconds=2.0, device_origin_us=origin)
+    with h5py.File(tmp_path / "w.hdf5") as h5:
+        raw_ts = [np.frombuffer(h5["dvs/data"][i][2].tobytes(), "<u4")[1] for i in range(150, 160)]
+    assert min(raw_ts) < 1_000_000  # stored wrapped, as the camera does
+    got, got_frames = read_all(RawRecording(tmp_path / "w.hdf5"))
+    np.testing.assert_array_equal(got["t"], ev["t"])
+    assert np.all(np.diff(got["t"]) >= 0) and got["t"][-1] > DEVICE_WRAP_US
+    assert [t for t, _ in got_frames] == [t for t, _ in frames]
+
+
+def test_rotation_180(tmp_path):
+    _, ev, frames, _ = synthetic_recording(tmp_path / "r.hdf5", seconds=0.5)
+    got, got_frames = read_all(RawRecording(tmp_path / "r.hdf5", rotate180=True))
+    np.testing.assert_array_equal(got["x"], W - 1 - ev["x"])
+    np.testing.assert_array_equal(got["y"], H - 1 - ev["y"])
+    np.testing.assert_array_equal(got_frames[0][1], frames[0][1][::-1, ::-1])
+
+
+def test_windows_carry_every_event_once(tmp_path):
+    _, ev, _, _ = synthetic_recording(tmp_path / "r.hdf5", seconds=1.0)
+    wins = list(RawRecording(tmp_path / "r.hdf5").iter_windows(25_000))
+    assert sum(len(w.events) for w in wins) == len(ev)
+    for w in wins:
+        assert np.all((w.events["t"] >= w.t_start_us) & (w.events["t"] < w.t_end_us))
+
+
+def test_split_and_balancing_proportions():
+    cfg = ProtocolConfig()
+    t = np.arange(0, 600, 0.05)  # 10 minutes at 50 ms
+    split = split_codes(t, cfg)
+    assert np.mean(split == TRAIN) == pytest.approx(40 / 60, abs=1e-3)
+    assert np.all(split[(t % 60) >= 40] == TEST)
+    rng = np.random.default_rng(0)
+    steer = rng.normal(0, 10, t.size)
+    speed = np.full(t.size, 50.0)
+    balanced = balance(split, steer, speed, cfg, np.random.default_rng(1))
+    easy = (split == TRAIN) & (np.abs(steer) < 5)
+    assert np.mean(balanced[easy] == DROPPED) == pytest.approx(0.7, abs=0.03)
+    assert np.all(balanced[split == TEST] == TEST)  # the test split is untouched
+    assert np.all(balanced[(split == TRAIN) & ~easy] == TRAIN)
+    np.testing.assert_array_equal(balanced, balance(split, steer, speed, cfg, np.random.default_rng(1)))
+
+
+def test_label_scaling_clips_at_three_sigma():
+    y = np.concatenate([np.random.default_rng(0).normal(2.0, 10.0, 10_000), [500.0]])
+    s = LabelScaling.fit(y)
+    assert s.normalise(500.0) == pytest.approx(1.0)
+    assert s.normalise(s.mean_deg) == pytest.approx(0.0)
+    assert s.degrees(s.normalise(7.5)) == pytest.approx(7.5)
+
+
+def test_horizontal_flip_negates_the_label():
+    rng = np.random.default_rng(0)
+    aps = np.zeros((50, 60), np.uint8)
+    aps[:, :10] = 200
+    ev = np.zeros((2, 50, 60), np.uint8)
+    cfg = AugmentConfig(max_scale=0, max_rotation_deg=0, max_shift_px=0, max_brightness=0, flip_probability=1.0)
+    a, e, s = augment(aps, ev, 12.0, rng, cfg)
+    assert s == -12.0 and a[:, -10:].mean() > 190 and a[:, :10].mean() < 10
+
+
+def test_cache_statistics_splits_and_dataset(tmp_path):
+    for k in range(2):
+        synthetic_recording(tmp_path / f"r{k}.hdf5", seconds=3.0, seed=k, condition=f"c{k}")
+    cfg = ProtocolConfig(window_ms=50, sequence_s=1.0, train_s=0.6)
+    summary = build_cache([tmp_path], tmp_path / "cache.h5", cfg, progress=False)
+    cache = Cache(tmp_path / "cache.h5")
+    assert summary["samples"] == len(cache) and cache.conditions == ["c0", "c1"]
+    assert summary["train"] + summary["test"] + summary["dropped"] == len(cache)
+    # the event scaling equals a direct computation over the kept training samples
+    acc = EventStatsAccumulator()
+    for i in cache.indices(TRAIN):
+        acc.update(cache.sample(i)[1].astype(np.int32))
+    assert acc.finish() == cache.event_scaling
+    refit = LabelScaling.fit(cache.steering_deg[cache.split == TRAIN].astype(np.float64))  # stored as float32
+    assert refit.mean_deg == pytest.approx(cache.label_scaling.mean_deg, abs=1e-5)
+    assert refit.std_deg == pytest.approx(cache.label_scaling.std_deg, rel=1e-6)
+    # events in the cache are the window's events, cropped
+    rec = RawRecording(tmp_path / "r0.hdf5")
+    first = next(rec.iter_windows(50_000))
+    from gefu_sim.sensors.event_frames import event_histogram
+    expected = crop(event_histogram(first.events, W, H), 200, 200)
+    np.testing.assert_array_equal(cache.sample(0)[1], expected)
+    ds = CacheDataset(cache, cache.indices(TRAIN), InputSpec("cmb", size=64))
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2)
+    x, y = next(iter(loader))
+    assert x.shape == (8, 3, 64, 64) and y.shape == (8, 1) and float(y.abs().max()) <= 1.0
+
+
+def _write_export(path, n=40, pad=24):
+    """A ddd20-utils export.py-style file: per-bin root datasets, zero padded."""
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "w") as h5:
+        t = np.zeros(n + pad)
+        t[:n] = 100.0 + 0.05 * np.arange(n)
+        h5["timestamp"] = t
+        h5.create_dataset("aps_frame", data=rng.integers(0, 256, (n + pad, H, W), dtype=np.uint8))
+        h5.create_dataset("dvs_frame", data=rng.integers(-3, 4, (n + pad, H, W)).astype(np.int16))
+        for name in EXPORT_SIGNALS:
+            h5[name] = np.where(np.arange(n + pad) < n, rng.normal(0, 10, n + pad), 0.0)
+
+
+def test_export_files_read_and_build(tmp_path):
+    _write_export(tmp_path / "e_export.hdf5")
+    rec = ExportRecording(tmp_path / "e_export.hdf5")
+    assert rec.n == 40
+    counts = rec.events_counts(0)
+    d = h5py.File(tmp_path / "e_export.hdf5")["dvs_frame"][0]
+    np.testing.assert_array_equal(counts[0] - counts[1], d)
+    summary = build_cache([tmp_path / "e_export.hdf5"], tmp_path / "c.h5",
+                          ProtocolConfig(sequence_s=1.0, train_s=0.5), progress=False)
+    assert summary["samples"] == 40
+
+
+def _run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "gefu_sim.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture()
+def good_recording(tmp_path):
+    synthetic_recording(tmp_path / "good.hdf5", seconds=1.0)
+    return tmp_path / "good.hdf5"
+
+
+def _damage(kind, src, dst):
+    data = src.read_bytes()
+    if kind == "truncated":
+        dst.write_bytes(data[: len(data) // 3])
+        return
+    dst.write_bytes(data)
+    with h5py.File(dst, "a") as h5:
+        if kind == "missing_stream":
+            del h5["dvs/timestamp"]
+        elif kind == "non_monotonic":
+            ts = h5["dvs/timestamp"][:]
+            ts[5] = ts[4] - 10_000
+            h5["dvs/timestamp"][:] = ts
+        elif kind == "nan_signal":
+            d = h5["vehicle_speed/data"][:]
+            d[3, 1] = np.nan
+            h5["vehicle_speed/data"][:] = d
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("truncated", "not a readable HDF5 file"),
+    ("missing_stream", "missing stream"),
+    ("non_monotonic", "not monotonic"),
+    ("nan_signal", "vehicle_speed contains NaN"),
+])
+def test_corrupt_inputs_fail_with_one_line(tmp_path, good_recording, kind, message):
+    bad = tmp_path / f"{kind}.hdf5"
+    _damage(kind, good_recording, bad)
+    with pytest.raises(DataError, match=message):
+        RawRecording(bad)
+    r = _run_cli("dataset", "build", str(bad), "--out", str(tmp_path / "c.h5"))
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "c.h5").exists() and not list(tmp_path.glob(".c.h5*"))  # nothing half-written
+
+
+def test_wrong_path_and_export_where_raw_is_needed(tmp_path):
+    r = _run_cli("dataset", "info", str(tmp_path / "nope.hdf5"))
+    assert r.returncode == 2 and "no such file" in r.stderr
+    _write_export(tmp_path / "e.hdf5", n=4, pad=4)
+    with pytest.raises(DataError, match="ddd20-utils export"):
+        RawRecording(tmp_path / "e.hdf5")
+
+
+def test_collect_build_info_end_to_end(tmp_path):
+    r = _run_cli("collect", "--scenario", "stop_and_go", "--minutes", "0.1", "--out", str(tmp_path / "sim"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    rec_path = tmp_path / "sim" / "stop_and_go_s0.hdf5"
+    info = json.loads(_run_cli("dataset", "info", str(rec_path), "--json").stdout)
+    for key in ("format", "duration_s", "n_events", "n_aps_frames", "signals", "steering_deg_min", "steering_deg_max"):
+        assert key in info
+    assert info["format"] == "raw" and info["n_aps_frames"] == 129 and info["duration_s"] == pytest.approx(6.4, abs=0.05)
+    r = _run_cli("dataset", "build", str(tmp_path / "sim"), "--window", "50ms", "--out", str(tmp_path / "c.h5"), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    cinfo = json.loads(_run_cli("dataset", "info", str(tmp_path / "c.h5"), "--json").stdout)
+    assert cinfo["format"] == "cache" and set(cinfo["splits"]) == {"train", "test", "dropped"}
+    assert cinfo["conditions"] == ["stop_and_go"]
+    r = _run_cli("dataset", "show", str(rec_path), "--at", "2.0", "--out", str(tmp_path / "s.png"))
+    assert r.returncode == 0 and (tmp_path / "s.png").stat().st_size > 10_000
