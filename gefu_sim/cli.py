@@ -131,6 +131,45 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_spec(name: str):
+    from gefu_sim.policies.specs import load_policy_spec
+
+    try:
+        return load_policy_spec(name)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from gefu_sim.models.profiles import get_profile
+    from gefu_sim.models.train import train_policy
+
+    spec = _load_spec(args.policy)
+    if spec.type != "gefu":
+        raise UserError(f"policy {spec.name} is of type {spec.type}; `gefu-sim train` trains GEFU/PilotNet policies "
+                        f"(SB3 baselines: `gefu-sim baseline train`)")
+    try:
+        overrides = {k: v for k, v in (("epochs", args.epochs), ("batch_size", args.batch_size)) if v is not None}
+        profile = get_profile(args.profile or spec.profile, **overrides)
+        if args.bf16:
+            profile = get_profile(profile.name, **{**overrides, "bf16": args.bf16})
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if args.weights and not Path(args.weights).exists():
+        raise UserError(f"--weights {args.weights}: ImageNet weights file not found")
+    checkpoint = Path(args.out) if args.out else spec.checkpoint_path(profile.name)
+    try:
+        summary = train_policy(spec, args.data, profile, checkpoint, seed=args.seed, resume=not args.no_resume,
+                               imagenet_weights=args.weights)
+    except ValueError as exc:
+        raise UserError(f"train {spec.name}: {exc}") from None
+    if int(__import__("os").environ.get("RANK", "0")) == 0:
+        print(json.dumps(summary) if args.json else
+              f"wrote {summary['checkpoint']} after {summary['epochs']} epochs "
+              f"(best validation loss {summary['best_val_loss']:.4f}; log {summary['log']})")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from gefu_sim.bench import data, env, sensors
 
@@ -203,6 +242,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="PNG path")
     for q in (b, i, s):
         q.set_defaults(func=_cmd_dataset)
+
+    p = sub.add_parser("train", help="train a GEFU/PilotNet policy on a cache (torchrun for several processes)")
+    p.add_argument("--policy", required=True, help="a name from policies/ (aps, dvs, cmb, dbl, maqueda, pilotnet)")
+    p.add_argument("--data", required=True, help="a cache built by `gefu-sim dataset build`")
+    p.add_argument("--profile", choices=["quick", "paper"], default=None, help="default: the spec's profile")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--bf16", choices=["auto", "on", "off"], default=None)
+    p.add_argument("--weights", default=None, help="ImageNet ResNet weights (.pth or .safetensors) to start from")
+    p.add_argument("--out", default=None, help="checkpoint path (default: the spec's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-resume", action="store_true", help="start over even if an interrupted run can resume")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
     p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data"])

@@ -137,3 +137,14 @@ def test_input_strategies_channel_layouts():
     np.testing.assert_allclose(top[0], aps[:200, 73:273] / 255.0, atol=1e-6)
     with pytest.raises(ValueError, match="unknown input strategy"):
         InputSpec(strategy="rgb")
+
+
+def test_resize_keeps_six_channel_dbl_inputs_consistent():
+    rng = np.random.default_rng(1)
+    aps = rng.integers(0, 256, (260, 346), dtype=np.uint8)
+    counts = rng.poisson(2.0, (2, 260, 346)).astype(np.int32)
+    s = EventScaling(on_sup=4.0, off_sup=5.0)
+    dbl = build_input(aps, counts, s, InputSpec(strategy="dbl", size=64))
+    assert dbl.shape == (6, 64, 64)
+    np.testing.assert_allclose(dbl[:3], build_input(aps, counts, s, InputSpec(strategy="aps", size=64)), atol=1e-6)
+    np.testing.assert_allclose(dbl[3:], build_input(aps, counts, s, InputSpec(strategy="dvs", size=64)), atol=1e-6)

@@ -111,10 +111,13 @@ def crop(image: np.ndarray, height: int, width: int, anchor: str = "center") -> 
 
 
 def _resize(planes: np.ndarray, size: int) -> np.ndarray:
-    """Area-resize a C×H×W float32 stack to C×size×size."""
-    hwc = np.ascontiguousarray(planes.transpose(1, 2, 0))
-    out = cv2.resize(hwc, (size, size), interpolation=cv2.INTER_AREA)
-    return out.reshape(size, size, -1).transpose(2, 0, 1)
+    """Area-resize a C×H×W float32 stack to C×size×size (OpenCV takes ≤ 4 channels a call)."""
+    parts = []
+    for c0 in range(0, planes.shape[0], 3):
+        hwc = np.ascontiguousarray(planes[c0 : c0 + 3].transpose(1, 2, 0))
+        out = cv2.resize(hwc, (size, size), interpolation=cv2.INTER_AREA)
+        parts.append(out.reshape(size, size, -1).transpose(2, 0, 1))
+    return np.concatenate(parts)
 
 
 def build_input(aps_u8: np.ndarray, event_counts: np.ndarray, scaling: EventScaling, spec: InputSpec) -> np.ndarray:

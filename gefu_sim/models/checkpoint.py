@@ -1,0 +1,90 @@
+"""Checkpoints: safetensors weights with the JSON metadata in the file's own header (and a
+readable copy beside it as .json). Never pickle.
+
+Metadata: strategy, model, architecture, backbone, input spec, window, event and label
+scaling, data fingerprint, conditions, the resolved training profile, the git commit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from gefu_sim.errors import UserError
+from gefu_sim.models.networks import build_model
+
+FORMAT = "gefu-sim checkpoint v1"
+
+
+class CheckpointError(UserError):
+    pass
+
+
+def git_commit(root: Path = Path(__file__).resolve().parents[2]) -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
+                               text=True, timeout=5).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def save_tensors(path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Atomic write of tensors + metadata (header) and the .json sidecar."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    contiguous = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    save_file(contiguous, str(tmp), metadata={"gefu": json.dumps(meta)})
+    os.replace(tmp, path)
+    side = path.with_suffix(".json")
+    tmp_side = side.with_name(f".{side.name}.partial")
+    tmp_side.write_text(json.dumps(meta, indent=2))
+    os.replace(tmp_side, side)
+
+
+def read_meta(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except Exception as exc:  # safetensors raises its own error types for corrupt headers
+        raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({exc})") from None
+    if "gefu" not in meta:
+        raise CheckpointError(f"{path}: safetensors file without gefu-sim metadata")
+    return json.loads(meta["gefu"])
+
+
+def load_tensors(path: str | Path) -> dict[str, torch.Tensor]:
+    with safe_open(str(path), framework="pt") as f:
+        return {k: f.get_tensor(k) for k in f.keys()}
+
+
+def save_checkpoint(path: Path, model: torch.nn.Module, meta: dict) -> None:
+    save_tensors(path, model.state_dict(), {"format": FORMAT, "git_commit": git_commit(), **meta})
+
+
+def load_checkpoint(path: str | Path, strategy: str | None = None, backbone: str | None = None,
+                    architecture: str | None = None) -> tuple[torch.nn.Module, dict]:
+    """The model (eval mode) and its metadata; a strategy/backbone/architecture that differs
+    from the expected one is a clear error rather than a silent mismatch."""
+    meta = read_meta(path)
+    for key, expected in (("strategy", strategy), ("backbone", backbone), ("architecture", architecture)):
+        if expected is not None and meta.get(key) != expected:
+            raise CheckpointError(f"{path}: checkpoint {key} is {meta.get(key)!r} but {expected!r} was asked for; "
+                                  f"retrain with `gefu-sim train` or point the policy spec at the right file")
+    model = build_model(meta["architecture"], meta["backbone"])
+    try:
+        model.load_state_dict(load_tensors(path))
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: weights do not fit {meta['architecture']}/{meta['backbone']}: {exc}") from None
+    model.eval()
+    return model, meta

@@ -1,0 +1,255 @@
+"""Training a GEFU policy on a cache (`gefu-sim train`), single process or under torchrun.
+
+MSE on the normalised label (clipped at mean ± 3σ, scaled to [−1, 1]), Adam, cosine learning
+rate over the profile's epochs, early stopping on a validation part of the training split
+(the last 20 % of every training window: the 8 s before each test part), deterministic
+data order and augmentation per (seed, epoch), resume from the last finished epoch, a
+progress bar and a per-epoch CSV log (TensorBoard too when it is installed).
+
+Multi-process: `torchrun --nproc_per_node=N -m gefu_sim.cli train ...` runs DistributedData-
+Parallel (gloo on CPU, NCCL on GPU); each rank takes an equal share of every global batch, so
+the gradient equals the single-process one on the same global batch. BatchNorm statistics are
+per rank, except on GPU where SyncBatchNorm is used.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from gefu_sim.data.cache import Cache
+from gefu_sim.data.protocol import TRAIN, AugmentConfig
+from gefu_sim.data.torch_dataset import CacheDataset
+from gefu_sim.models.checkpoint import load_tensors, read_meta, save_checkpoint, save_tensors
+from gefu_sim.models.networks import architecture_for, build_model, count_parameters
+from gefu_sim.models.profiles import TrainProfile
+from gefu_sim.policies.specs import PolicySpec
+from gefu_sim.sensors.inputs import InputSpec
+
+
+def cpu_has_bf16_matmul() -> bool:
+    """AMX-bf16 or AVX512-bf16: where bf16 autocast speeds up convolutions on the CPU."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
+    if profile.bf16 != "auto":
+        return profile.bf16 == "on"
+    return torch.cuda.is_bf16_supported() if device.type == "cuda" else cpu_has_bf16_matmul()
+
+
+def validation_mask(cache: Cache, idx: np.ndarray) -> np.ndarray:
+    """Training samples in the last 20 % of each training window go to validation."""
+    p = cache.protocol
+    phase = np.mod(cache.t_s[idx], p.sequence_s)
+    val = phase >= 0.8 * p.train_s
+    if not val.any() or val.all():  # tiny caches: fall back to the last 10 % in time
+        val = np.zeros(len(idx), bool)
+        val[int(0.9 * len(idx)):] = True
+    return val
+
+
+def input_spec(strategy: str, cache: Cache, profile: TrainProfile) -> InputSpec:
+    size = profile.input_size if profile.input_size and profile.input_size != cache.crop else None
+    return InputSpec(strategy=strategy, crop_height=cache.crop, crop_width=cache.crop, size=size)
+
+
+class _Distributed:
+    def __init__(self) -> None:
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))  # set by torchrun
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.active = self.world > 1
+        if self.active and not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+
+    def close(self) -> None:
+        if self.active and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _rank_order(n_train: int, batch: int, seed: int, epoch: int, limit: int | None, rank: int, world: int):
+    """This rank's sample positions for the epoch: an equal slice of every global batch."""
+    perm = np.random.default_rng((seed, epoch)).permutation(n_train)
+    if limit:
+        perm = perm[:limit]
+    n_batches = len(perm) // batch
+    if n_batches == 0:
+        raise ValueError(f"training split ({len(perm)} samples) is smaller than one batch ({batch})")
+    global_batches = perm[: n_batches * batch].reshape(n_batches, batch)
+    return global_batches[:, rank::world].reshape(-1)
+
+
+def _evaluate(model, loader, device, bf16: bool) -> tuple[float, np.ndarray, np.ndarray]:
+    model.eval()
+    preds, labels = [], []
+    with torch.no_grad(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+        for x, y in loader:
+            x = x.to(device).contiguous(memory_format=torch.channels_last)
+            preds.append(model(x).float().cpu().numpy()[:, 0])
+            labels.append(y.numpy()[:, 0])
+    p, y = np.concatenate(preds), np.concatenate(labels)
+    return float(np.mean((p - y) ** 2)), p, y
+
+
+def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict, dict]:
+    state = opt.state_dict()
+    tensors, scalars = {}, {}
+    for i, st in state["state"].items():
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"optim.{i}.{k}"] = v
+            else:
+                scalars[f"{i}.{k}"] = v
+    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
+
+
+def _restore_optimizer(opt: torch.optim.Optimizer, tensors: dict, meta: dict) -> None:
+    state: dict = {}
+    for key, v in tensors.items():
+        if key.startswith("optim."):
+            _, i, k = key.split(".", 2)
+            state.setdefault(int(i), {})[k] = v
+    for key, v in meta["scalars"].items():
+        i, k = key.split(".", 1)
+        state.setdefault(int(i), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile, checkpoint: str | Path,
+                 seed: int = 0, resume: bool = True, progress: bool = True, imagenet_weights: str | None = None,
+                 device: str | None = None, log_dir: str | Path | None = None) -> dict:
+    """Train `spec` on the cache; writes the best checkpoint and returns a summary."""
+    ddp = _Distributed()
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    if dev.type == "cuda" and ddp.active:
+        dev = torch.device("cuda", ddp.rank % torch.cuda.device_count())
+    checkpoint = Path(checkpoint)
+    resume_path = checkpoint.with_name(checkpoint.stem + ".resume.safetensors")
+    log_path = Path(log_dir or checkpoint.parent) / f"{checkpoint.stem}.log.csv"
+    try:
+        cache = Cache(cache_path)
+        arch = architecture_for(spec.strategy, spec.model)
+        backbone = profile.backbone if arch != "pilotnet" else "none"
+        spec_in = input_spec(spec.strategy, cache, profile)
+        train_all = cache.indices(TRAIN)
+        val_mask = validation_mask(cache, train_all)
+        train_idx, val_idx = train_all[~val_mask], train_all[val_mask]
+        batch = profile.batch_size
+        if batch % ddp.world:
+            raise ValueError(f"batch size {batch} is not divisible by the {ddp.world} processes")
+
+        torch.manual_seed(seed)
+        model = build_model(arch, backbone, imagenet_weights).to(dev).to(memory_format=torch.channels_last)
+        if ddp.active and dev.type == "cuda":
+            model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        opt = torch.optim.Adam(model.parameters(), lr=profile.lr, weight_decay=profile.weight_decay)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=profile.epochs)
+        bf16 = use_bf16(profile, dev)
+        config = {"policy": spec.name, "strategy": spec.strategy, "model": spec.model, "architecture": arch,
+                  "backbone": backbone, "profile": profile.to_dict(), "seed": seed, "world_size": ddp.world,
+                  "bf16": bf16, "data_fingerprint": cache.fingerprint}
+        start_epoch, best, bad_epochs = 0, math.inf, 0
+        if resume and resume_path.exists():
+            rmeta = read_meta(resume_path)
+            if rmeta.get("config") == config:
+                tensors = load_tensors(resume_path)
+                model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+                _restore_optimizer(opt, tensors, rmeta["optimizer"])
+                sched.load_state_dict(rmeta["scheduler"])
+                start_epoch, best, bad_epochs = rmeta["next_epoch"], rmeta["best"], rmeta["bad_epochs"]
+                if ddp.rank == 0 and progress:
+                    print(f"resuming {spec.name} at epoch {start_epoch + 1}")
+        net = torch.nn.parallel.DistributedDataParallel(model) if ddp.active else model
+
+        augment_cfg = AugmentConfig() if profile.augment else None
+        train_ds = CacheDataset(cache, train_idx, spec_in, augment_cfg, seed=seed)
+        val_ds = CacheDataset(cache, val_idx, spec_in)
+        loader_args = {"num_workers": profile.num_workers, "persistent_workers": False}
+        val_loader = DataLoader(val_ds, batch_size=64, **loader_args)
+        tb = _tensorboard(log_path.parent / "tb" / checkpoint.stem) if ddp.rank == 0 else None
+        if ddp.rank == 0 and start_epoch == 0:
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            log_path.write_text("epoch,train_loss,val_loss,val_rmse_deg,lr,seconds,samples_per_s\n")
+        t_start = time.perf_counter()
+        epoch = start_epoch
+        for epoch in range(start_epoch, profile.epochs):
+            train_ds.set_epoch(epoch)
+            order = _rank_order(len(train_idx), batch, seed, epoch, profile.max_train_samples, ddp.rank, ddp.world)
+            loader = DataLoader(torch.utils.data.Subset(train_ds, order.tolist()), batch_size=batch // ddp.world,
+                                shuffle=False, drop_last=True, **loader_args)
+            net.train()
+            t0 = time.perf_counter()
+            losses = []
+            bar = tqdm(loader, desc=f"train {spec.name} epoch {epoch + 1}/{profile.epochs}", unit="batch",
+                       disable=not progress or ddp.rank != 0, leave=False)
+            for x, y in bar:
+                x = x.to(dev, non_blocking=True).contiguous(memory_format=torch.channels_last)
+                y = y.to(dev)
+                with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=bf16):
+                    pred = net(x)
+                loss = torch.nn.functional.mse_loss(pred.float(), y)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                losses.append(loss.item())
+                bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+            sched.step()
+            seconds = time.perf_counter() - t0
+            val_loss, p, yv = _evaluate(model, val_loader, dev, bf16)
+            rmse_deg = float(np.sqrt(np.mean((cache.label_scaling.degrees(p) - cache.label_scaling.degrees(yv)) ** 2)))
+            improved = val_loss < best - 1e-6
+            best, bad_epochs = (val_loss, 0) if improved else (best, bad_epochs + 1)
+            if ddp.rank == 0:
+                row = [epoch + 1, np.mean(losses), val_loss, rmse_deg, opt.param_groups[0]["lr"], seconds,
+                       len(order) * ddp.world / seconds]
+                with open(log_path, "a", newline="") as fh:
+                    csv.writer(fh).writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+                if tb is not None:
+                    for name, value in zip(("train_loss", "val_loss", "val_rmse_deg"), row[1:4]):
+                        tb.add_scalar(name, value, epoch + 1)
+                if progress:
+                    print(f"epoch {epoch + 1}: train {np.mean(losses):.4f}  val {val_loss:.4f}  "
+                          f"val RMSE {rmse_deg:.2f} deg  {row[-1]:.0f} samples/s" + ("  (best)" if improved else ""))
+                if improved:
+                    save_checkpoint(checkpoint, model, {
+                        **config, "input": spec_in.__dict__, "window_ms": cache.protocol.window_ms,
+                        "event_scaling": cache.event_scaling.to_dict(), "label_scaling": cache.label_scaling.to_dict(),
+                        "conditions": cache.conditions, "epoch": epoch + 1, "val_loss": val_loss,
+                        "val_rmse_deg": rmse_deg, "parameters": count_parameters(model), "data": str(cache_path)})
+                opt_tensors, opt_meta = _optimizer_tensors(opt)
+                save_tensors(resume_path, {**{f"model.{k}": v for k, v in model.state_dict().items()}, **opt_tensors},
+                             {"config": config, "optimizer": opt_meta, "scheduler": sched.state_dict(),
+                              "next_epoch": epoch + 1, "best": best, "bad_epochs": bad_epochs})
+            if bad_epochs >= profile.patience:
+                break
+        if ddp.rank == 0:
+            resume_path.unlink(missing_ok=True)
+            resume_path.with_suffix(".json").unlink(missing_ok=True)
+        return {"checkpoint": str(checkpoint), "epochs": epoch + 1, "best_val_loss": best, "log": str(log_path),
+                "seconds": time.perf_counter() - t_start, "train_samples": len(train_idx), "val_samples": len(val_idx),
+                "bf16": bf16, "world_size": ddp.world}
+    finally:
+        ddp.close()
+
+
+def _tensorboard(path: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional
+        return None
+    return SummaryWriter(str(path))
+
+

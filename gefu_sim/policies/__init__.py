@@ -1,0 +1,1 @@
+"""Policies: what `--policy NAME` means (specs in policies/*.toml) and their one interface."""

@@ -1,0 +1,61 @@
+"""Policy specs: policies/<name>.toml names the policy type, model, input strategy, profile,
+checkpoint location and the data it is trained on."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from gefu_sim.config import ConfigError, from_table, load_toml, require
+
+POLICY_DIR = Path(__file__).resolve().parents[2] / "policies"
+TYPES = ("gefu", "expert", "straight", "sb3")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    name: str
+    type: str
+    description: str
+    model: str = "gefu"  # gefu (GEFU@1/@2 by strategy) | pilotnet
+    strategy: str = "cmb"  # aps | dvs | cmb | dbl | maqueda
+    profile: str = "quick"
+    checkpoint: str = "checkpoints/{name}_{profile}.safetensors"  # relative to the repository
+    data: str = "sim"  # "sim": gefu-sim's own recordings (built on demand), or a cache path
+    algo: str = "ppo"  # sb3 only
+    obs: str = "state"  # sb3 only: state | aps | dvs
+    source: str = "<built in>"
+
+    def __post_init__(self) -> None:
+        require(self.type in TYPES, "type", self.type, f"one of {', '.join(TYPES)}")
+        require(self.model in ("gefu", "pilotnet"), "model", self.model, "gefu or pilotnet")
+        require(self.strategy in ("aps", "dvs", "cmb", "dbl", "maqueda"), "strategy", self.strategy,
+                "aps, dvs, cmb, dbl or maqueda")
+        require(self.model != "pilotnet" or self.strategy == "aps", "strategy", self.strategy, "aps for PilotNet")
+        require(self.obs in ("state", "aps", "dvs"), "obs", self.obs, "state, aps or dvs")
+
+    @property
+    def learned(self) -> bool:
+        return self.type in ("gefu", "sb3")
+
+    def checkpoint_path(self, profile: str | None = None, root: Path = POLICY_DIR.parent) -> Path:
+        path = Path(self.checkpoint.format(name=self.name, profile=profile or self.profile))
+        return path if path.is_absolute() else root / path
+
+
+def policy_names() -> list[str]:
+    return sorted(p.stem for p in POLICY_DIR.glob("*.toml"))
+
+
+def load_policy_spec(name_or_path: str | Path) -> PolicySpec:
+    text = str(name_or_path)
+    path = Path(text) if text.endswith(".toml") else POLICY_DIR / f"{text}.toml"
+    if not path.exists():
+        raise ConfigError(f"unknown policy {text!r}; choose one of {', '.join(policy_names())} or pass a .toml path")
+    try:
+        shown = str(path.relative_to(POLICY_DIR.parent))
+    except ValueError:
+        shown = str(path)
+    table = load_toml(path)
+    table.setdefault("name", path.stem)
+    return from_table(PolicySpec, {**table, "source": shown}, shown)
