@@ -170,6 +170,24 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate_offline(args: argparse.Namespace) -> int:
+    from gefu_sim.evaluation.open_loop import evaluate_offline
+
+    specs = [_load_spec(n) for n in args.policy.split(",") if n]
+    summary = evaluate_offline(specs, args.data, Path(args.out_dir), profile=args.profile, n_boot=args.bootstrap)
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{'policy':<10} {'condition':<14} {'n':>6} {'RMSE deg':>18} {'EVA':>18} {'dir. acc':>9}")
+    for name, groups in summary["results"].items():
+        for g, m in groups.items():
+            r, e, d = m["rmse_deg"], m["eva"], m["direction_acc"]
+            print(f"{name:<10} {g:<14} {m['n']:>6} {r[0]:>6.2f} [{r[1]:5.2f},{r[2]:5.2f}] {e[0]:>6.2f} "
+                  f"[{e[1]:5.2f},{e[2]:5.2f}] {d[0]:>9.2f}")
+    print(f"wrote {summary['out']}/ (metrics.csv, table_ii.md, fig2_sequence.png, fig3_wrong_direction.png)")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from gefu_sim.bench import data, env, sensors
 
@@ -256,6 +274,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-resume", action="store_true", help="start over even if an interrupted run can resume")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("evaluate-offline", help="open-loop RMSE/EVA/direction accuracy on a cache or recordings")
+    p.add_argument("--policy", required=True, help="one policy or a comma-separated list (aps,dvs,cmb,dbl,...)")
+    p.add_argument("--data", required=True, help="a cache, or raw/export recordings (files or folders)")
+    p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "open_loop"))
+    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% intervals")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate_offline)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
     p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data"])

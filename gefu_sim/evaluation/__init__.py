@@ -1,0 +1,1 @@
+"""Metrics, open-loop and closed-loop runners, reports and plots."""

@@ -1,0 +1,156 @@
+"""Open-loop evaluation (`gefu-sim evaluate-offline`): the paper's Table II, Fig. 2, Fig. 3.
+
+Each policy's checkpoint predicts the steering of every test sample of a cache (or of
+recordings, cached first with the checkpoint's window); predictions, metrics with bootstrap
+95 % intervals (overall and per condition), a markdown table beside the paper's reported
+DDD17 numbers and the figures go to results/open_loop/<data>/.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from gefu_sim.data.cache import Cache, build_cache, expand_sources, fingerprint
+from gefu_sim.data.protocol import TEST, ProtocolConfig
+from gefu_sim.data.reader import detect_format, open_h5
+from gefu_sim.errors import UserError
+from gefu_sim.evaluation.metrics import bootstrap
+from gefu_sim.policies.gefu_model import GefuModel
+from gefu_sim.policies.specs import PolicySpec
+
+# Table II of the paper (reported on DDD17; not reproduced here): (approach, input, EVA, RMSE deg)
+PAPER_TABLE_II = [
+    ("Bojarski et al. (PilotNet)", "grayscale", 0.16, 9.02),
+    ("Xu et al. (FCN-LSTM)", "grayscale", 0.30, 8.19),
+    ("Maqueda et al. 2018", "events", 0.82, 4.10),
+    ("GEFU@1 APS", "grayscale ×3", 0.47, 3.66),
+    ("GEFU@1 DVS", "ON, OFF, zeros", 0.79, 2.30),
+    ("GEFU@1 CMB", "ON, OFF, grayscale", 0.83, 2.08),
+    ("GEFU@2 DBL", "two ResNets, fused at pooling", 0.76, 2.45),
+]
+INPUT_NAMES = {"aps": "grayscale ×3", "dvs": "ON, OFF, zeros", "cmb": "ON, OFF, grayscale",
+               "dbl": "grayscale ×3 + ON, OFF, zeros", "maqueda": "(ON − OFF) ×3"}
+
+
+def approach_name(policy: str, strategy: str, model: str) -> str:
+    if model == "pilotnet":
+        return "PilotNet (ours)"
+    if strategy == "maqueda":
+        return "Maqueda et al. ON−OFF (ours)"
+    return f"{'GEFU@2' if strategy == 'dbl' else 'GEFU@1'} {strategy.upper()} (ours)"
+
+
+def resolve_data(data: str | Path, window_ms: float, cache_dir: Path = Path("data/cache")) -> Path:
+    """A cache path as it is, or recordings (files/folders) cached once per fingerprint."""
+    path = Path(data)
+    if path.is_file():
+        with open_h5(path) as h5:
+            if detect_format(h5) == "cache":
+                return path
+    sources = expand_sources([data])
+    cfg = ProtocolConfig(window_ms=window_ms)
+    target = cache_dir / f"{path.stem}-{fingerprint(sources, cfg, 200)}.h5"
+    if not target.exists():
+        build_cache(sources, target, cfg)
+    return target
+
+
+def predict_split(model: GefuModel, cache: Cache, split: int = TEST, batch: int = 64, progress: bool = True):
+    idx = cache.indices(split)
+    preds = []
+    for a in tqdm(range(0, len(idx), batch), desc="predict", unit="batch", disable=not progress, leave=False):
+        x = np.stack([model.inputs(*cache.sample(int(i))) for i in idx[a : a + batch]])
+        preds.append(model.predict_deg(x))
+    return idx, np.concatenate(preds) if preds else np.zeros(0)
+
+
+def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
+def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path = Path("results/open_loop"),
+                     profile: str | None = None, progress: bool = True, n_boot: int = 1000) -> dict:
+    models = {}
+    for spec in specs:
+        if spec.type != "gefu":
+            raise UserError(f"policy {spec.name} ({spec.type}) has no open-loop model; evaluate-offline scores "
+                            f"GEFU/PilotNet checkpoints")
+        ckpt = spec.checkpoint_path(profile)
+        if not ckpt.exists():
+            raise UserError(f"policy {spec.name}: checkpoint {ckpt} is missing; train it with "
+                            f"`gefu-sim train --policy {spec.name} --data CACHE`")
+        models[spec.name] = (spec, GefuModel(ckpt, strategy=spec.strategy))
+    window = next(iter(models.values()))[1].window_ms
+    cache_path = resolve_data(data, window)
+    cache = Cache(cache_path)
+    if not len(cache.indices(TEST)):
+        raise UserError(f"{cache_path}: no test samples (recordings shorter than the split's 40 s training part?)")
+    out = out_root / Path(data).stem
+    results = {}
+    for name, (spec, model) in models.items():
+        if model.window_ms != cache.protocol.window_ms:
+            raise UserError(f"policy {name} was trained with {model.window_ms} ms windows but {cache_path} has "
+                            f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
+        idx, pred = predict_split(model, cache, progress=progress)
+        y = cache.steering_deg[idx]
+        _write_csv(out / f"predictions_{name}.csv", ["index", "t_s", "recording", "condition", "steering_deg", "predicted_deg"],
+                   [[int(i), f"{cache.t_s[i]:.3f}", int(cache.recording[i]), cache.conditions[cache.condition[i]],
+                     f"{y[k]:.4f}", f"{pred[k]:.4f}"] for k, i in enumerate(idx)])
+        groups = {"all": np.ones(len(idx), bool)}
+        groups.update({c: cache.condition[idx] == j for j, c in enumerate(cache.conditions)})
+        results[name] = {g: {**bootstrap(y[m], pred[m], n_boot=n_boot), "n": int(m.sum())}
+                         for g, m in groups.items() if m.sum() > 1}
+    _write_metrics(out, results, models)
+    from gefu_sim.evaluation.figures import figure_gallery, figure_sequence
+
+    figure_sequence(out, cache)
+    figure_gallery(out, cache)
+    return {"out": str(out), "cache": str(cache_path), "results": results}
+
+
+def _write_metrics(out: Path, results: dict, models: dict) -> None:
+    """metrics.csv (merged with earlier policies on the same data) and table_ii.md."""
+    path = out / "metrics.csv"
+    rows = {}
+    if path.exists():
+        with open(path) as fh:
+            for r in csv.DictReader(fh):
+                rows[(r["policy"], r["condition"])] = r
+    for name, groups in results.items():
+        spec = models[name][0]
+        for g, m in groups.items():
+            rows[(name, g)] = {"policy": name, "strategy": spec.strategy, "model": spec.model, "condition": g, "n": m["n"],
+                               **{f"{k}{suffix}": f"{v[i]:.4f}" for k, v in m.items() if k != "n"
+                                  for i, suffix in ((0, ""), (1, "_lo"), (2, "_hi"))}}
+    header = ["policy", "strategy", "model", "condition", "n", "rmse_deg", "rmse_deg_lo", "rmse_deg_hi", "eva", "eva_lo",
+              "eva_hi", "direction_acc", "direction_acc_lo", "direction_acc_hi"]
+    _write_csv(path, header, [[r.get(h, "") for h in header] for r in sorted(rows.values(), key=lambda r: (r["policy"], r["condition"]))])
+    lines = [f"# Open-loop results on `{out.name}` (test split)", "",
+             "| approach | input | EVA | RMSE (deg) | direction acc. | source |", "|---|---|---|---|---|---|"]
+    for approach, inp, eva, rmse in PAPER_TABLE_II:
+        lines.append(f"| {approach} | {inp} | {eva:.2f} | {rmse:.2f} | | reported in the paper, on DDD17 |")
+    for r in sorted(rows.values(), key=lambda r: r["policy"]):
+        if r["condition"] != "all":
+            continue
+        label = approach_name(r["policy"], r["strategy"], r["model"])
+        lines.append(f"| {label} | {INPUT_NAMES.get(r['strategy'], r['strategy'])} | {float(r['eva']):.2f} "
+                     f"[{float(r['eva_lo']):.2f}, {float(r['eva_hi']):.2f}] | {float(r['rmse_deg']):.2f} "
+                     f"[{float(r['rmse_deg_lo']):.2f}, {float(r['rmse_deg_hi']):.2f}] | {float(r['direction_acc']):.2f} | "
+                     f"gefu-sim, measured on {out.name} |")
+    lines += ["", "Brackets: bootstrap 95 % intervals. Per-condition rows are in metrics.csv. The paper's numbers are "
+              "DDD17 results copied from its Table II for orientation; ours come from this repository's code on the data "
+              "named above, so the two are not directly comparable."]
+    tmp = out / ".table_ii.md.partial"
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, out / "table_ii.md")

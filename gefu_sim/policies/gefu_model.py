@@ -1,0 +1,39 @@
+"""A trained GEFU/PilotNet checkpoint as a steering predictor: exactly the preprocessing its
+metadata records (strategy, crop, resize, event scaling), the label scaling undone, degrees out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gefu_sim.data.protocol import LabelScaling
+from gefu_sim.models.checkpoint import load_checkpoint
+from gefu_sim.models.train import use_bf16
+from gefu_sim.models.profiles import TrainProfile
+from gefu_sim.sensors.inputs import EventScaling, InputSpec, build_input
+
+
+class GefuModel:
+    def __init__(self, checkpoint: str | Path, strategy: str | None = None, device: str | None = None) -> None:
+        self.model, self.meta = load_checkpoint(checkpoint, strategy=strategy)
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.model.to(self.device).to(memory_format=torch.channels_last)
+        self.spec = InputSpec(**self.meta["input"])
+        self.event_scaling = EventScaling.from_dict(self.meta["event_scaling"])
+        self.label_scaling = LabelScaling.from_dict(self.meta["label_scaling"])
+        self.bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
+        self.window_ms = float(self.meta["window_ms"])
+
+    def inputs(self, aps_u8: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """One input from a full (260×346) or cached (200×200) APS frame and its event counts."""
+        return build_input(aps_u8, counts, self.event_scaling, self.spec)
+
+    @torch.no_grad()
+    def predict_deg(self, inputs: np.ndarray) -> np.ndarray:
+        """(B, C, S, S) inputs → (B,) steering-wheel angles in degrees (ISO, + = left)."""
+        x = torch.from_numpy(np.ascontiguousarray(inputs)).to(self.device).contiguous(memory_format=torch.channels_last)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            y = self.model(x).float().cpu().numpy()[:, 0]
+        return self.label_scaling.degrees(y)
