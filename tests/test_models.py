@@ -1,0 +1,167 @@
+"""Models, training (determinism, resume, DDP), checkpoints, metrics, open-loop CLI."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from sklearn.metrics import explained_variance_score, mean_squared_error
+
+from gefu_sim.data.cache import build_cache
+from gefu_sim.data.protocol import ProtocolConfig
+from gefu_sim.evaluation.metrics import bootstrap, direction_accuracy, explained_variance, rmse
+from gefu_sim.models.checkpoint import CheckpointError, load_checkpoint, load_tensors, save_checkpoint
+from gefu_sim.models.networks import GEFU1, GEFU2, PilotNet, build_model, count_parameters
+from gefu_sim.models.profiles import get_profile
+from gefu_sim.models.train import train_policy
+from gefu_sim.policies.specs import PolicySpec
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_data import synthetic_recording  # noqa: E402
+
+TINY = dict(input_size=32, batch_size=8, epochs=2, patience=5, augment=False, bf16="off", num_workers=0,
+            max_train_samples=None)
+
+
+@pytest.fixture(scope="module")
+def tiny_cache(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cache")
+    for k in range(2):
+        synthetic_recording(d / f"r{k}.hdf5", seconds=3.0, seed=k, condition=["day", "night"][k])
+    build_cache([d], d / "cache.h5", ProtocolConfig(sequence_s=1.0, train_s=0.7, keep_fraction=1.0), progress=False)
+    return d / "cache.h5"
+
+
+def spec(strategy="cmb", model="gefu", name=None, checkpoint=None):
+    return PolicySpec(name=name or strategy, type="gefu", description="test", model=model, strategy=strategy,
+                      checkpoint=str(checkpoint) if checkpoint else "checkpoints/{name}_{profile}.safetensors")
+
+
+def test_parameter_counts():
+    gefu1 = count_parameters(GEFU1("resnet50"))
+    assert gefu1 == pytest.approx(25.6e6, rel=0.01)
+    head = 2048 * 1024 + 1024 + 1024 + 1
+    assert count_parameters(GEFU2("resnet50")) == 2 * (gefu1 - head) + (2 * 2048 * 1024 + 1024 + 1025)
+    assert count_parameters(PilotNet()) < 1e6
+
+
+def test_a_model_overfits_a_tiny_dataset():
+    torch.manual_seed(0)
+    model = build_model("gefu1", "resnet18")
+    x = torch.rand(16, 3, 32, 32)
+    y = torch.linspace(-1, 1, 16)[:, None]
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(60):
+        loss = torch.nn.functional.mse_loss(model(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    model.eval()
+    assert torch.nn.functional.mse_loss(model(x), y).item() < losses[0] / 10
+
+
+def test_metrics_equal_scikit_learn():
+    rng = np.random.default_rng(0)
+    y, p = rng.normal(0, 10, 500), rng.normal(0, 10, 500) * 0.5 + 0.3 * rng.normal(0, 10, 500)
+    assert rmse(y, p) == pytest.approx(np.sqrt(mean_squared_error(y, p)))
+    assert explained_variance(y, p) == pytest.approx(explained_variance_score(y, p))
+    assert direction_accuracy([5, -5, 0.5, 3], [1, 2, -1, -1]) == pytest.approx(1 / 3)
+    value, lo, hi = bootstrap(y, p, n_boot=300)["rmse_deg"]
+    assert lo < value < hi
+
+
+def test_checkpoint_round_trip_and_mismatch_errors(tmp_path):
+    model = build_model("gefu1", "resnet18")
+    save_checkpoint(tmp_path / "m.safetensors", model, {"architecture": "gefu1", "backbone": "resnet18", "strategy": "cmb"})
+    loaded, meta = load_checkpoint(tmp_path / "m.safetensors", strategy="cmb", backbone="resnet18")
+    for (k, a), b in zip(model.state_dict().items(), loaded.state_dict().values()):
+        assert torch.equal(a, b), k
+    assert json.loads((tmp_path / "m.json").read_text())["strategy"] == "cmb"
+    with pytest.raises(CheckpointError, match="strategy is 'cmb' but 'dbl'"):
+        load_checkpoint(tmp_path / "m.safetensors", strategy="dbl")
+    with pytest.raises(CheckpointError, match="backbone is 'resnet18' but 'resnet50'"):
+        load_checkpoint(tmp_path / "m.safetensors", backbone="resnet50")
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.safetensors")
+    assert b"pickle" not in (tmp_path / "m.safetensors").read_bytes()[:200]
+
+
+def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch):
+    profile = get_profile("quick", **TINY)
+    a = train_policy(spec(), tiny_cache, profile, tmp_path / "a.safetensors", progress=False)
+    train_policy(spec(), tiny_cache, profile, tmp_path / "b.safetensors", progress=False)
+    wa, wb = load_tensors(tmp_path / "a.safetensors"), load_tensors(tmp_path / "b.safetensors")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert (tmp_path / "a.log.csv").read_text().count("\n") == a["epochs"] + 1
+    # interrupt during epoch 2, then resume: the result equals the uninterrupted run
+    import gefu_sim.models.train as train_mod
+
+    real_evaluate, calls = train_mod._evaluate, []
+
+    def interrupted(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_evaluate(*args)
+
+    monkeypatch.setattr(train_mod, "_evaluate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train_policy(spec(), tiny_cache, profile, tmp_path / "c.safetensors", progress=False)
+    assert (tmp_path / "c.resume.safetensors").exists()
+    monkeypatch.setattr(train_mod, "_evaluate", real_evaluate)
+    train_policy(spec(), tiny_cache, profile, tmp_path / "c.safetensors", progress=False)
+    wc = load_tensors(tmp_path / "c.safetensors")
+    assert all(torch.allclose(wa[k].float(), wc[k].float(), atol=1e-6) for k in wa)
+    assert not (tmp_path / "c.resume.safetensors").exists()
+
+
+def test_ddp_two_processes_match_one_on_the_same_global_batch(tiny_cache, tmp_path):
+    script = tmp_path / "ddp_train.py"
+    script.write_text(f"""
+import sys
+from pathlib import Path
+from gefu_sim.models.profiles import get_profile
+from gefu_sim.models.train import train_policy
+from gefu_sim.policies.specs import PolicySpec
+spec = PolicySpec(name="pilot", type="gefu", description="t", model="pilotnet", strategy="aps")
+profile = get_profile("quick", **{ {**TINY, "input_size": 64}!r})
+train_policy(spec, {str(tiny_cache)!r}, profile, Path(sys.argv[1]), progress=False, resume=False)
+""")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, str(script), str(tmp_path / "one.safetensors")], check=True, env=env, timeout=300)
+    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script),
+                    str(tmp_path / "two.safetensors")], check=True, env=env, timeout=300, capture_output=True)
+    one, two = load_tensors(tmp_path / "one.safetensors"), load_tensors(tmp_path / "two.safetensors")
+    for k in one:
+        assert torch.allclose(one[k], two[k], atol=1e-4, rtol=1e-3), k
+    assert json.loads((tmp_path / "two.json").read_text())["world_size"] == 2
+
+
+def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path):
+    policy = tmp_path / "tiny_cmb.toml"
+    policy.write_text(f'type = "gefu"\ndescription = "t"\nstrategy = "cmb"\ncheckpoint = "{tmp_path}/cmb.safetensors"\n')
+    run = lambda *a: subprocess.run([sys.executable, "-m", "gefu_sim.cli", *a], capture_output=True, text=True,  # noqa: E731
+                                    timeout=600)
+    r = run("train", "--policy", str(policy), "--data", str(tiny_cache), "--epochs", "1", "--batch-size", "8", "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1])["epochs"] == 1
+    r = run("evaluate-offline", "--policy", str(policy), "--data", str(tiny_cache), "--out-dir", str(tmp_path / "ol"),
+            "--bootstrap", "100")
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = tmp_path / "ol" / "cache"
+    for name in ("metrics.csv", "table_ii.md", "fig2_sequence.png", "fig3_wrong_direction.png", "predictions_tiny_cmb.csv"):
+        assert (out / name).exists(), name
+    table = (out / "table_ii.md").read_text()
+    assert "reported in the paper, on DDD17" in table and "GEFU@1 CMB (ours)" in table
+    r = run("evaluate-offline", "--policy", "nosuch", "--data", str(tiny_cache))
+    assert r.returncode == 2 and "unknown policy 'nosuch'" in r.stderr
+    missing = tmp_path / "missing.toml"
+    missing.write_text(f'type = "gefu"\ndescription = "t"\ncheckpoint = "{tmp_path}/none.safetensors"\n')
+    r = run("evaluate-offline", "--policy", str(missing), "--data", str(tiny_cache))
+    assert r.returncode == 2 and "checkpoint" in r.stderr and "gefu-sim train" in r.stderr
