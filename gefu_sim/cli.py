@@ -189,9 +189,9 @@ def _cmd_evaluate_offline(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from gefu_sim.bench import data, env, sensors
+    from gefu_sim.bench import data, env, models, sensors
 
-    suites = {"sensors": sensors.run, "env": env.run, "data": data.run}
+    suites = {"sensors": sensors.run, "env": env.run, "data": data.run, "models": models.run}
     names = list(suites) if args.suite == "all" else [args.suite]
     for name in names:
         print(f"== bench {name}")
@@ -285,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_evaluate_offline)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
-    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data"])
+    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data", "models"])
     p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "bench"))
     p.add_argument("--repeats", type=int, default=5)
     p.set_defaults(func=_cmd_bench)

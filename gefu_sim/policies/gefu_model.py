@@ -23,7 +23,10 @@ class GefuModel:
         self.spec = InputSpec(**self.meta["input"])
         self.event_scaling = EventScaling.from_dict(self.meta["event_scaling"])
         self.label_scaling = LabelScaling.from_dict(self.meta["label_scaling"])
-        self.bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
+        # bf16 autocast pays off for ResNet50 even at batch 1 (28 vs 43 ms, results/bench/models.json);
+        # for the small quick-profile networks only from batches of 8 on.
+        self._bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
+        self._bf16_min_batch = 1 if self.meta["backbone"] == "resnet50" else 8
         self.window_ms = float(self.meta["window_ms"])
 
     def inputs(self, aps_u8: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -34,6 +37,7 @@ class GefuModel:
     def predict_deg(self, inputs: np.ndarray) -> np.ndarray:
         """(B, C, S, S) inputs → (B,) steering-wheel angles in degrees (ISO, + = left)."""
         x = torch.from_numpy(np.ascontiguousarray(inputs)).to(self.device).contiguous(memory_format=torch.channels_last)
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+        bf16 = self._bf16 and len(x) >= self._bf16_min_batch
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
             y = self.model(x).float().cpu().numpy()[:, 0]
         return self.label_scaling.degrees(y)
