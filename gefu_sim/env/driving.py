@@ -14,6 +14,8 @@ with a pygame viewer after an env.render() call each step, and is private).
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -22,7 +24,7 @@ from highway_env.envs.racetrack_env import RacetrackEnv
 
 from gefu_sim.conventions import highway_rad_from_wheel_deg, kmh_from_mps, wheel_deg_from_highway_rad, wrap_angle
 from gefu_sim.env.country_road import EGO_LANE, CountryRoadEnv
-from gefu_sim.env.expert import expert_steering_rad
+from gefu_sim.env.expert import course_rad, expert_steering_rad, lane_curvature
 from gefu_sim.env.route import ReferenceRoute
 from gefu_sim.env.scenario import Scenario, load_scenario
 from gefu_sim.media import colour_events, gray_to_rgb, hstack_panels, label
@@ -49,8 +51,20 @@ class GefuDrivingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, task: str | None = None, scenario: str | Scenario = "day", return_events: bool = False,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, sensors: bool = True, intervention_offset_m: float | None = None,
+                 episode_s: float | None = None) -> None:
+        """sensors=False skips rendering, DVS and APS (zero images; for state-based RL).
+        intervention_offset_m: when set, a lateral offset beyond it, leaving the road or a
+        crash is an intervention: the car is re-centred and the episode goes on (NVIDIA's
+        autonomy protocol); info["intervention"] and info["departure"] report it.
+        episode_s overrides the scenario's episode length."""
         self.scenario = load_scenario(scenario)
+        if episode_s is not None:
+            if not 0 < episode_s <= 3600:
+                raise ValueError(f"episode_s must be in (0, 3600], got {episode_s}")
+            self.scenario = dataclasses.replace(self.scenario, episode_s=float(episode_s))
+        self.sensors = sensors
+        self.intervention_offset_m = intervention_offset_m
         self.task = task or self.scenario.task
         if self.task not in STEERING_RANGE_RAD:
             raise ValueError(f"unknown task {self.task!r}; choose one of {', '.join(STEERING_RANGE_RAD)}")
@@ -129,10 +143,13 @@ class GefuDrivingEnv(gym.Env):
         self.t_us = 0
         self.interventions = 0
         self._set_speed(0.0)
-        frame = self._render_frame()
-        self.dvs.reset(frame, 0)
-        aps = self.aps.capture(frame[None], [0])
         self._last_action = np.zeros(1, np.float32)
+        if self.sensors:
+            frame = self._render_frame()
+            self.dvs.reset(frame, 0)
+            aps = self.aps.capture(frame[None], [0])
+        else:
+            aps = np.zeros((sc.camera.height, sc.camera.width), np.uint8)
         obs = {"aps": aps, "dvs": np.zeros((2, sc.camera.height, sc.camera.width), np.uint8)}
         info = self._info(np.zeros(0, EVENT_DTYPE))
         self._last = (obs, info)
@@ -149,24 +166,33 @@ class GefuDrivingEnv(gym.Env):
             self._set_speed(self.t_us * 1e-6)
             _, _, inner_terminated, _, _ = self.inner.step(action)
             self.t_us = t_next_us
-            frame = self._render_frame()
-            chunks.append(self.dvs.step(frame, self.t_us))
-            frames.append(frame)
-            times.append(self.t_us)
+            if self.sensors:
+                frame = self._render_frame()
+                chunks.append(self.dvs.step(frame, self.t_us))
+                frames.append(frame)
+                times.append(self.t_us)
             terminated = bool(inner_terminated or self.inner.vehicle.crashed or not self.inner.vehicle.on_road)
             if terminated:
                 break
         self.steps += 1
-        events = np.concatenate(chunks)
-        counts = event_histogram(events, sc.camera.width, sc.camera.height)
-        obs = {
-            "aps": self.aps.capture(np.stack(frames), times),
-            "dvs": np.minimum(counts, OBS_COUNT_MAX).astype(np.uint8),
-        }
+        events = np.concatenate(chunks) if chunks else np.zeros(0, EVENT_DTYPE)
+        if self.sensors:
+            counts = event_histogram(events, sc.camera.width, sc.camera.height)
+            obs = {"aps": self.aps.capture(np.stack(frames), times),
+                   "dvs": np.minimum(counts, OBS_COUNT_MAX).astype(np.uint8)}
+        else:
+            obs = {k: np.zeros(space.shape, np.uint8) for k, space in self.observation_space.spaces.items()}
         info = self._info(events)
-        truncated = self.steps >= sc.max_steps and not terminated
         half = info["lane_width_m"] / 2
         reward = 0.0 if terminated else float(max(0.0, 1.0 - (info["lateral_offset_m"] / half) ** 2))
+        info["intervention"], info["departure"] = False, None
+        if self.intervention_offset_m is not None:
+            if terminated or abs(info["lateral_offset_m"]) > self.intervention_offset_m:
+                info["intervention"] = True
+                info["departure"] = "crash" if info["crashed"] else ("offroad" if not info["on_road"] else "offset")
+                self.recenter()
+                terminated = False
+        truncated = self.steps >= sc.max_steps and not terminated
         self._last = (obs, info)
         return obs, reward, terminated, truncated, info
 
@@ -264,10 +290,19 @@ class GefuDrivingEnv(gym.Env):
             "t_s": self.t_us * 1e-6,
             "condition": self.scenario.condition,
             "exposure_us": int(self.aps.exposure_us),
+            "state": self._privileged_state(s),
         }
         if self.return_events:
             info["events"] = events
         return info
+
+    def _privileged_state(self, s: float) -> np.ndarray:
+        """[lateral offset m, heading error rad (both ISO, + = left), lane curvature 1/m at
+        0, 15 and 30 m ahead (+ = left turn), speed / 30 m/s]: the SB3 state baseline's input."""
+        v = self.inner.vehicle
+        curv = [-lane_curvature(self.route, s, ahead) for ahead in (0.0, 15.0, 30.0)]
+        return np.array([-self.route.r, -wrap_angle(course_rad(v) - self.route.heading_ahead(s, 0.0)), *curv,
+                         v.speed / 30.0], np.float32)
 
     def topdown_image(self) -> np.ndarray:
         """highway-env's top-down view (RGB uint8), for videos."""

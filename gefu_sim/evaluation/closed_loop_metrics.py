@@ -1,0 +1,83 @@
+"""Closed-loop lane-keeping metrics of one episode, and their aggregation over episodes.
+
+An episode runs in intervention mode (the env re-centres the car when |offset| > 1 m, when
+it leaves the road or crashes, and goes on), so one rollout gives both NVIDIA's autonomy and
+the termination-style scores (an off-road or crash event is where a terminating episode
+would have ended: survival time and route completion are measured up to it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+VEHICLE_WIDTH_M = 2.0  # highway-env's Vehicle.WIDTH
+INTERVENTION_PENALTY_S = 6.0  # Bojarski et al. 2016
+
+
+def episode_metrics(traj: dict[str, np.ndarray], dt_s: float) -> dict[str, float]:
+    """traj: per policy step, arrays of equal length:
+    offset_m (ISO), lane_width_m, distance_m (along the route), intervention (bool),
+    departure ("offroad", "crash", "offset" or ""), wheel_deg (commanded), expert_wheel_deg."""
+    off = np.asarray(traj["offset_m"], float)
+    n = len(off)
+    elapsed = n * dt_s
+    half_free = (np.asarray(traj["lane_width_m"], float) - VEHICLE_WIDTH_M) / 2  # room each side of the car
+    in_lane = np.abs(off) <= half_free
+    departures = int(np.sum(in_lane[:-1] & ~in_lane[1:]) + (0 if in_lane[0] else 1))
+    dist = np.asarray(traj["distance_m"], float)
+    travelled = float(dist[-1] - dist[0]) if n > 1 else 0.0
+    departure = np.asarray(traj["departure"]).astype(str)
+    fatal = np.flatnonzero((departure == "offroad") | (departure == "crash"))
+    first = int(fatal[0]) if fatal.size else n
+    survival = first * dt_s if fatal.size else elapsed
+    completed = float(dist[min(first, n - 1)] - dist[0]) if n > 1 else 0.0
+    wheel = np.asarray(traj["wheel_deg"], float)
+    expert = np.asarray(traj["expert_wheel_deg"], float)
+    turning = np.abs(expert) > 1.0
+    interventions = int(np.sum(traj["intervention"]))
+    return {
+        "mean_abs_offset_m": float(np.mean(np.abs(off))),
+        "rms_offset_m": float(np.sqrt(np.mean(off**2))),
+        "sdlp_m": float(np.std(off)),
+        "in_lane_pct": 100.0 * float(np.mean(in_lane)),
+        "lane_departures_per_km": departures / max(travelled / 1000.0, 1e-9),
+        "offroad": float(np.any(departure == "offroad")),
+        "crash": float(np.any(departure == "crash")),
+        "distance_m": travelled,
+        "completion_pct": 100.0 * completed / max(travelled, 1e-9) if travelled > 0 else 0.0,
+        "survival_s": float(survival),
+        "interventions": float(interventions),
+        "autonomy_pct": 100.0 * (1.0 - INTERVENTION_PENALTY_S * interventions / elapsed),
+        "steering_smoothness_deg_per_s": float(np.mean(np.abs(np.diff(wheel))) / dt_s) if n > 1 else 0.0,
+        "expert_rmse_deg": float(np.sqrt(np.mean((wheel - expert) ** 2))),
+        "expert_direction_acc": float(np.mean(np.sign(wheel[turning]) == np.sign(expert[turning]))) if turning.any() else math.nan,
+        "elapsed_s": float(elapsed),
+    }
+
+
+# Student t 0.975 quantiles for small samples (df = 1..30), then the normal 1.96.
+_T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042]
+
+
+def aggregate(episodes: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """{metric: {mean, lo, hi, n}}: mean over episodes with a t-based 95 % interval."""
+    out = {}
+    for key in episodes[0]:
+        values = np.array([e[key] for e in episodes], float)
+        values = values[np.isfinite(values)]
+        if values.size == 0:
+            out[key] = {"mean": math.nan, "lo": math.nan, "hi": math.nan, "n": 0}
+            continue
+        mean = float(values.mean())
+        if values.size > 1:
+            t = _T975[min(values.size - 2, len(_T975) - 1)] if values.size - 1 <= 30 else 1.96
+            half = t * float(values.std(ddof=1)) / math.sqrt(values.size)
+        else:
+            half = math.nan
+        out[key] = {"mean": mean, "lo": mean - half, "hi": mean + half, "n": int(values.size)}
+    out["offroad_rate"] = out["offroad"]
+    out["crash_rate"] = out["crash"]
+    return out

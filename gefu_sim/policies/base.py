@@ -1,0 +1,105 @@
+"""One policy interface for the closed loop: GEFU models, the expert, straight, SB3 agents.
+
+A policy sees a batch of N environments: `act(obs, infos)` with obs = {"aps": (N, H, W),
+"dvs": (N, 2, H, W)} and infos = the vector env's info dict of arrays (N, ...), and returns
+(N, 1) actions in the env's normalised steering. `predicted_wheel_deg` holds the last
+steering-wheel angles it commanded (ISO, + = left), for videos and agreement metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gefu_sim.conventions import highway_rad_from_wheel_deg, wheel_deg_from_highway_rad
+from gefu_sim.policies.specs import PolicySpec
+
+
+@dataclass(frozen=True)
+class EnvControl:
+    """What a policy needs to know of the env to turn a steering-wheel angle into an action."""
+
+    steering_ratio: float
+    max_steer_rad: float
+
+    def action_from_wheel_deg(self, wheel_deg: np.ndarray) -> np.ndarray:
+        rad = highway_rad_from_wheel_deg(np.asarray(wheel_deg, float), self.steering_ratio)
+        return np.clip(rad / self.max_steer_rad, -1.0, 1.0).astype(np.float32).reshape(-1, 1)
+
+    def wheel_deg_from_action(self, action: np.ndarray) -> np.ndarray:
+        return wheel_deg_from_highway_rad(np.asarray(action, float).reshape(-1) * self.max_steer_rad, self.steering_ratio)
+
+
+class Policy:
+    name = "policy"
+
+    def reset(self, control: EnvControl, n_envs: int) -> None:
+        self.control = control
+        self.predicted_wheel_deg = np.zeros(n_envs)
+
+    def act(self, obs: dict, infos: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    def _commit(self, actions: np.ndarray) -> np.ndarray:
+        self.predicted_wheel_deg = self.control.wheel_deg_from_action(actions)
+        return actions
+
+
+class ExpertPolicy(Policy):
+    """The privileged expert, through the env's info["expert_action"] for the current state."""
+
+    name = "expert"
+
+    def act(self, obs, infos):
+        return self._commit(np.asarray(infos["expert_action"], np.float32).reshape(-1, 1))
+
+
+class StraightPolicy(Policy):
+    name = "straight"
+
+    def act(self, obs, infos):
+        return self._commit(np.zeros((len(obs["aps"]), 1), np.float32))
+
+
+class GefuPolicy(Policy):
+    """A GEFU/PilotNet checkpoint: APS + event frame → steering-wheel angle → action."""
+
+    def __init__(self, name: str, checkpoint: Path, strategy: str) -> None:
+        from gefu_sim.policies.gefu_model import GefuModel
+
+        self.name = name
+        self.model = GefuModel(checkpoint, strategy=strategy)
+
+    def act(self, obs, infos):
+        x = np.stack([self.model.inputs(a, d) for a, d in zip(obs["aps"], obs["dvs"])])
+        return self._commit(self.control.action_from_wheel_deg(self.model.predict_deg(x)))
+
+
+class SB3Policy(Policy):
+    """A stable-baselines3 agent saved in SB3's own format, on state or on a sensor image."""
+
+    def __init__(self, name: str, path: Path, obs_kind: str) -> None:
+        from stable_baselines3 import PPO
+
+        self.name, self.obs_kind = name, obs_kind
+        self.model = PPO.load(str(path), device="cpu")
+
+    def act(self, obs, infos):
+        from gefu_sim.policies.sb3_obs import sb3_observation
+
+        x = sb3_observation(self.obs_kind, obs, infos)
+        actions, _ = self.model.predict(x, deterministic=True)
+        return self._commit(np.asarray(actions, np.float32).reshape(-1, 1))
+
+
+def make_policy(spec: PolicySpec, profile: str | None = None) -> Policy:
+    if spec.type == "expert":
+        return ExpertPolicy()
+    if spec.type == "straight":
+        return StraightPolicy()
+    path = spec.checkpoint_path(profile)
+    if spec.type == "gefu":
+        return GefuPolicy(spec.name, path, spec.strategy)
+    return SB3Policy(spec.name, path, spec.obs)
