@@ -188,6 +188,88 @@ def _cmd_evaluate_offline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario_list(text: str) -> list[str]:
+    from gefu_sim.env.scenario import load_scenario
+
+    names = [s for s in text.split(",") if s]
+    try:
+        for name in names:
+            load_scenario(name)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    return names
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from gefu_sim.evaluation.closed_loop import HEADLINE, evaluate_closed_loop, format_table
+    from gefu_sim.pipeline import ensure_checkpoint
+    from gefu_sim.policies.base import make_policy
+
+    spec = _load_spec(args.policy)
+    scenarios = _scenario_list(args.scenarios)
+    if args.episodes < 1 or (args.seconds is not None and args.seconds <= 0):
+        raise UserError("--episodes must be >= 1 and --seconds > 0")
+    ensure_checkpoint(spec, args.profile, build=not args.no_build, progress=not args.json)
+    policy = make_policy(spec, args.profile)
+    result = evaluate_closed_loop(policy, scenarios, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
+                                  n_envs=args.envs, out_dir=Path(args.out_dir), videos=not args.no_video,
+                                  progress=not args.json)
+    if args.json:
+        print(json.dumps({"policy": spec.name, "episodes": args.episodes, "seed": args.seed,
+                          "scenarios": result["scenarios"]}, default=float))
+    else:
+        print(format_table(result))
+        print("headline: " + "; ".join(f"{s}: " + ", ".join(f"{k} {m[k]:.2f}" for k in HEADLINE)
+                                       for s, m in result["scenarios"].items()))
+        print(f"wrote {args.out_dir}/{spec.name}.{{csv,json,md}} and videos/{spec.name}_<scenario>.mp4")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from gefu_sim.evaluation.compare import compare
+
+    names = [n for n in args.policies.split(",") if n]
+    for n in names:
+        _load_spec(n)
+    out = compare(names, Path(args.out_dir))
+    print(out["table"])
+    print(f"wrote {out['md']} and {out['png']}")
+    return 0
+
+
+def _cmd_policies(args: argparse.Namespace) -> int:
+    from gefu_sim.policies.specs import load_policy_spec, policy_names
+
+    rows = []
+    for name in policy_names():
+        spec = load_policy_spec(name)
+        trained = "n/a" if not spec.learned else ("yes" if spec.checkpoint_path().exists() else "no")
+        rows.append({"name": name, "type": spec.type, "trained": trained, "description": spec.description})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['name']:<14} {r['type']:<9} trained: {r['trained']:<4} {r['description']}")
+    return 0
+
+
+def _cmd_baseline(args: argparse.Namespace) -> int:
+    from gefu_sim.policies.sb3_train import train_baseline
+    from gefu_sim.policies.specs import PolicySpec
+
+    if args.algo != "ppo":
+        raise UserError(f"--algo {args.algo}: only ppo is implemented")
+    spec = _load_spec(f"sb3_{args.algo}_{args.obs}") if (REPO_ROOT / "policies" / f"sb3_{args.algo}_{args.obs}.toml").exists() \
+        else PolicySpec(name=f"sb3_{args.algo}_{args.obs}", type="sb3", description="", obs=args.obs,
+                        checkpoint="checkpoints/{name}.zip")
+    out = Path(args.out) if args.out else spec.checkpoint_path()
+    summary = train_baseline(args.obs, out, scenario=args.scenario, max_timesteps=args.timesteps, seed=args.seed,
+                             curve_dir=REPO_ROOT / "results" / "closed_loop")
+    print(f"wrote {summary['out']} after {summary['timesteps']} steps; keeps the lane on {args.scenario}: "
+          f"{summary['keeps_lane']}; curve in results/closed_loop/{out.stem}_curve.png")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from gefu_sim.bench import data, env, models, sensors
 
@@ -283,6 +365,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% intervals")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate_offline)
+
+    p = sub.add_parser("evaluate", help="closed loop: a policy steers the car through the scenarios")
+    p.add_argument("--policy", required=True, help="a name from `gefu-sim policies` or a .toml path")
+    p.add_argument("--scenarios", default="day,dusk,night,tunnel,glare,fog,stop_and_go,fast")
+    p.add_argument("--episodes", type=int, default=3, help="per scenario, seeds S, S+1, ...")
+    p.add_argument("--seconds", type=float, default=20.0, help="episode length (default 20 s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--envs", type=int, default=2, help="vectorised environments (processes)")
+    p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
+    p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing checkpoint")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "closed_loop"))
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("compare", help="side-by-side closed-loop table and plots of evaluated policies")
+    p.add_argument("--policies", default="aps,dvs,cmb,dbl,expert,sb3_ppo_state,straight")
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "closed_loop"))
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("policies", help="list the policy specs in policies/ and whether each is trained")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_policies)
+
+    p = sub.add_parser("baseline", help="train the stable-baselines3 baseline")
+    bsub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    b = bsub.add_parser("train", help="PPO on privileged state or on the APS/DVS image")
+    b.add_argument("--algo", default="ppo")
+    b.add_argument("--obs", choices=["state", "aps", "dvs"], default="state")
+    b.add_argument("--scenario", default="day")
+    b.add_argument("--timesteps", type=int, default=None, help="budget (default 200k for state, 20k for images)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--out", default=None)
+    b.set_defaults(func=_cmd_baseline)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
     p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data", "models"])

@@ -1,0 +1,69 @@
+"""`gefu-sim compare`: the closed-loop results of several policies side by side."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from gefu_sim.errors import UserError
+
+METRICS = (("autonomy_pct", "autonomy (%)"), ("mean_abs_offset_m", "mean |offset| (m)"),
+           ("in_lane_pct", "in lane (%)"), ("offroad_rate", "off-road rate"), ("completion_pct", "completion (%)"))
+
+
+def load_results(names: list[str], out_dir: Path) -> dict[str, dict]:
+    results = {}
+    for name in names:
+        path = out_dir / f"{name}.json"
+        if not path.exists():
+            raise UserError(f"no closed-loop results for {name} ({path}); run `gefu-sim evaluate --policy {name}` first")
+        results[name] = json.loads(path.read_text())
+    return results
+
+
+def compare(names: list[str], out_dir: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    results = load_results(names, out_dir)
+    scenarios = list(next(iter(results.values()))["intervals"])
+    lines = ["| scenario | metric | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for s in scenarios:
+        for key, title in METRICS:
+            cells = []
+            for n in names:
+                m = results[n]["intervals"].get(s, {}).get(key)
+                cells.append("" if m is None else f"{m['mean']:.2f}" + (f" ± {(m['hi'] - m['lo']) / 2:.2f}"
+                                                                        if np.isfinite(m["lo"]) else ""))
+            lines.append(f"| {s} | {title} | " + " | ".join(cells) + " |")
+    table = "\n".join(lines)
+    md = out_dir / "compare.md"
+    tmp = md.with_name(".compare.md.partial")
+    tmp.write_text("# Closed-loop comparison\n\nMean over episodes ± half-width of the 95 % t-interval.\n\n" + table + "\n")
+    os.replace(tmp, md)
+
+    fig, axes = plt.subplots(len(METRICS), 1, figsize=(max(8, 1.4 * len(scenarios) * len(names) / 3), 2.4 * len(METRICS)),
+                             sharex=True)
+    width = 0.8 / len(names)
+    x = np.arange(len(scenarios))
+    for ax, (key, title) in zip(axes, METRICS):
+        for j, n in enumerate(names):
+            ms = [results[n]["intervals"].get(s, {}).get(key, {"mean": np.nan, "lo": np.nan, "hi": np.nan}) for s in scenarios]
+            mean = np.array([m["mean"] for m in ms])
+            err = np.array([(m["hi"] - m["lo"]) / 2 for m in ms])
+            ax.bar(x + (j - (len(names) - 1) / 2) * width, mean, width, yerr=np.nan_to_num(err), capsize=2, label=n)
+        ax.set_ylabel(title, fontsize=8)
+    axes[0].legend(ncol=len(names), fontsize=7, loc="lower right")
+    axes[-1].set_xticks(x, scenarios)
+    fig.tight_layout()
+    png = out_dir / "compare.png"
+    tmp_png = png.with_name(".compare.partial.png")
+    fig.savefig(tmp_png, dpi=90)
+    plt.close(fig)
+    os.replace(tmp_png, png)
+    return {"table": table, "md": str(md), "png": str(png)}

@@ -1,0 +1,74 @@
+"""Building what a policy needs when it is missing: sim recordings → cache → checkpoint.
+
+Every stage is cached on disk (recordings by file, the cache by the fingerprint of its
+sources and protocol, checkpoints by path), so a rerun redoes only what is missing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gefu_sim.data.cache import Cache, build_cache, fingerprint
+from gefu_sim.data.collect import record_scenario
+from gefu_sim.data.protocol import ProtocolConfig
+from gefu_sim.errors import UserError
+from gefu_sim.policies.specs import PolicySpec
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+TRAIN_SCENARIOS = ("day", "dusk", "night", "tunnel", "glare", "fog", "stop_and_go", "fast")
+DATA_MINUTES = {"quick": 1.0, "paper": 10.0}
+
+
+def sim_dirs(profile: str) -> tuple[Path, Path]:
+    return REPO_ROOT / "data" / "sim" / profile, REPO_ROOT / "data" / "cache" / f"sim_{profile}.h5"
+
+
+def build_commands(spec: PolicySpec, profile: str) -> str:
+    rec_dir, cache = sim_dirs(profile)
+    if spec.type == "sb3":
+        return f"gefu-sim baseline train --algo {spec.algo} --obs {spec.obs}"
+    steps = [] if spec.data != "sim" else [
+        f"gefu-sim collect --scenario {','.join(TRAIN_SCENARIOS)} --minutes {DATA_MINUTES[profile]:g} --out {rec_dir}",
+        f"gefu-sim dataset build {rec_dir} --window 50ms --out {cache}"]
+    data = cache if spec.data == "sim" else spec.data
+    return " && ".join(steps + [f"gefu-sim train --policy {spec.name} --data {data} --profile {profile}"])
+
+
+def sim_cache(profile: str, progress: bool = True) -> Path:
+    rec_dir, cache = sim_dirs(profile)
+    paths = []
+    for name in TRAIN_SCENARIOS:
+        path = rec_dir / f"{name}_s0.hdf5"
+        if not path.exists():
+            record_scenario(name, DATA_MINUTES[profile] * 60.0, path, seed=0, progress=progress)
+        paths.append(path)
+    cfg = ProtocolConfig()
+    if not (cache.exists() and Cache(cache).fingerprint == fingerprint(paths, cfg, 200)):
+        build_cache(paths, cache, cfg, progress=progress)
+    return cache
+
+
+def ensure_checkpoint(spec: PolicySpec, profile: str | None = None, build: bool = True, progress: bool = True) -> Path | None:
+    """The policy's checkpoint, built with `profile` when missing (unless build=False:
+    then a UserError names the commands that build it). None for expert/straight."""
+    if not spec.learned:
+        return None
+    profile = profile or spec.profile
+    path = spec.checkpoint_path(profile)
+    if path.exists():
+        return path
+    if not build:
+        raise UserError(f"policy {spec.name}: checkpoint {path} is missing; build it with: {build_commands(spec, profile)}")
+    if progress:
+        print(f"policy {spec.name}: checkpoint {path} is missing; building it ({profile} profile)")
+    if spec.type == "sb3":
+        from gefu_sim.policies.sb3_train import train_baseline
+
+        train_baseline(spec.obs, path, curve_dir=REPO_ROOT / "results" / "closed_loop", progress=progress)
+        return path
+    from gefu_sim.models.profiles import get_profile
+    from gefu_sim.models.train import train_policy
+
+    data = sim_cache(profile, progress) if spec.data == "sim" else Path(spec.data)
+    train_policy(spec, data, get_profile(profile), path, progress=progress)
+    return path
