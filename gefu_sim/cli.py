@@ -228,9 +228,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from gefu_sim.evaluation.compare import compare
 
-    names = [n for n in args.policies.split(",") if n]
-    for n in names:
-        _load_spec(n)
+    names = [_load_spec(n).name for n in args.policies.split(",") if n]
     out = compare(names, Path(args.out_dir))
     print(out["table"])
     print(f"wrote {out['md']} and {out['png']}")

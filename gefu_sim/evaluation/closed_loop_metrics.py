@@ -78,6 +78,7 @@ def aggregate(episodes: list[dict[str, float]]) -> dict[str, dict[str, float]]:
         else:
             half = math.nan
         out[key] = {"mean": mean, "lo": mean - half, "hi": mean + half, "n": int(values.size)}
-    out["offroad_rate"] = out["offroad"]
-    out["crash_rate"] = out["crash"]
+    for rate, flag in (("offroad_rate", "offroad"), ("crash_rate", "crash")):  # share of episodes with one
+        if flag in out:
+            out[rate] = out[flag]
     return out
