@@ -1,18 +1,22 @@
-# Two commands a newcomer needs:  `make demo` (the main job) and `make test`.
+# Two commands a newcomer needs:  `make evaluate` (the main job) and `make test`.
 # Each creates or updates the local virtual environment .venv on first use.
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-export SDL_VIDEODRIVER ?= offscreen
 
-.PHONY: demo test bench clean-venv
+.PHONY: evaluate demo test bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[test]'
 	touch $(STAMP)
+
+# Closed-loop evaluation of GEFU@2 DBL; on a fresh clone it first records sim data, builds the
+# cache and trains the quick-profile checkpoint (all cached under data/ and checkpoints/).
+evaluate: $(STAMP)
+	$(BIN)/gefu-sim evaluate --policy dbl
 
 demo: $(STAMP)
 	$(BIN)/gefu-sim demo
