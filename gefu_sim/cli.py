@@ -202,7 +202,7 @@ def _scenario_list(text: str) -> list[str]:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from gefu_sim.evaluation.closed_loop import HEADLINE, evaluate_closed_loop, format_table
-    from gefu_sim.pipeline import ensure_checkpoint
+    from gefu_sim.pipeline import closed_loop_fingerprint, ensure_checkpoint, policy_fingerprint
     from gefu_sim.policies.base import make_policy
 
     spec = _load_spec(args.policy)
@@ -211,9 +211,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         raise UserError("--episodes must be >= 1 and --seconds > 0")
     ensure_checkpoint(spec, args.profile, build=not args.no_build, progress=not args.json)
     policy = make_policy(spec, args.profile)
+    fp = closed_loop_fingerprint(policy_fingerprint(spec, args.profile), scenarios, args.episodes, args.seconds, args.seed)
     result = evaluate_closed_loop(policy, scenarios, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
                                   n_envs=args.envs, out_dir=Path(args.out_dir), videos=not args.no_video,
-                                  progress=not args.json)
+                                  progress=not args.json, fingerprint=fp)
     if args.json:
         print(json.dumps({"policy": spec.name, "episodes": args.episodes, "seed": args.seed,
                           "scenarios": result["scenarios"]}, default=float))

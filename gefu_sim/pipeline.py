@@ -6,6 +6,8 @@ sources and protocol, checkpoints by path), so a rerun redoes only what is missi
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 from gefu_sim.data.cache import Cache, build_cache, fingerprint
@@ -72,3 +74,21 @@ def ensure_checkpoint(spec: PolicySpec, profile: str | None = None, build: bool 
     data = sim_cache(profile, progress) if spec.data == "sim" else Path(spec.data)
     train_policy(spec, data, get_profile(profile), path, progress=progress)
     return path
+
+
+def policy_fingerprint(spec: PolicySpec, profile: str | None = None) -> str:
+    """Identity of what a policy is: its spec and, for learned ones, its checkpoint file."""
+    h = hashlib.sha256(json.dumps({"type": spec.type, "model": spec.model, "strategy": spec.strategy,
+                                   "obs": spec.obs}, sort_keys=True).encode())
+    if spec.learned:
+        path = spec.checkpoint_path(profile or spec.profile)
+        if path.exists():
+            st = path.stat()
+            h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:16]
+
+
+def closed_loop_fingerprint(policy_fp: str, scenarios, episodes: int, seconds, seed: int) -> str:
+    key = json.dumps({"policy": policy_fp, "scenarios": list(scenarios), "episodes": episodes, "seconds": seconds,
+                      "seed": seed})
+    return hashlib.sha256(key.encode()).hexdigest()[:16]

@@ -97,7 +97,7 @@ def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, second
 
 def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 3, seed: int = 0,
                          seconds: float | None = 20.0, n_envs: int = 2, out_dir: Path | None = Path("results/closed_loop"),
-                         videos: bool = True, progress: bool = True) -> dict:
+                         videos: bool = True, progress: bool = True, fingerprint: str | None = None) -> dict:
     scenarios = list(scenarios)
     for name in scenarios:
         load_scenario(name)  # fail on a bad name before any work
@@ -110,7 +110,7 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
         per_episode += rows
         summary[name] = aggregate([{k: v for k, v in r.items() if k not in ("scenario", "episode", "seed")} for r in rows])
     bar.close()
-    result = {"policy": policy.name, "episodes": episodes, "seed": seed, "seconds": seconds,
+    result = {"policy": policy.name, "fingerprint": fingerprint, "episodes": episodes, "seed": seed, "seconds": seconds,
               "intervention_offset_m": INTERVENTION_OFFSET_M,
               "scenarios": {s: {k: v["mean"] for k, v in m.items()} for s, m in summary.items()},
               "intervals": summary, "per_episode": per_episode}
