@@ -269,6 +269,14 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from gefu_sim.reproduce import reproduce
+
+    path = reproduce(args.profile, command=f"gefu-sim reproduce --profile {args.profile}")
+    print(f"wrote {path}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from gefu_sim.bench import data, env, models, sensors
 
@@ -398,6 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", default=None)
     b.set_defaults(func=_cmd_baseline)
+
+    p = sub.add_parser("reproduce", help="the whole study: data, training, open and closed loop, results/README.md")
+    p.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
     p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data", "models"])

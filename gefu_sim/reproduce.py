@@ -1,0 +1,215 @@
+"""`gefu-sim reproduce`: the whole GEFU study in simulation, each stage cached.
+
+Stages: sim recordings → cache → train APS, DVS, CMB, DBL, Maqueda, PilotNet → SB3 baselines →
+open-loop evaluation on the cache's test split → closed-loop evaluation of every policy over
+all conditions → comparison → results/README.md. Recordings are cached by file, the cache by
+the fingerprint of its sources and protocol, checkpoints by the data fingerprint and profile
+in their metadata, evaluations by the fingerprint of the policies and settings, so a rerun
+redoes only what changed and an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gefu_sim.data.cache import Cache
+from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, evaluate_closed_loop
+from gefu_sim.models.checkpoint import git_commit, read_meta
+from gefu_sim.models.profiles import get_profile
+from gefu_sim.pipeline import REPO_ROOT, closed_loop_fingerprint, policy_fingerprint, sim_cache
+from gefu_sim.policies.base import make_policy
+from gefu_sim.policies.specs import load_policy_spec
+
+GEFU_POLICIES = ("aps", "dvs", "cmb", "dbl", "maqueda", "pilotnet")
+OTHER_POLICIES = ("expert", "straight", "sb3_ppo_state", "sb3_ppo_dvs")
+EPISODES, SECONDS, SEED = 3, 20.0, 0
+
+
+def _log(msg: str) -> None:
+    print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def _checkpoint_current(path: Path, cache: Cache, profile) -> bool:
+    if not path.exists():
+        return False
+    meta = read_meta(path)
+    return meta.get("data_fingerprint") == cache.fingerprint and meta.get("profile") == profile.to_dict()
+
+
+def train_stage(profile_name: str, cache_path: Path) -> None:
+    from gefu_sim.models.train import train_policy
+    from gefu_sim.policies.sb3_train import train_baseline
+
+    cache, profile = Cache(cache_path), get_profile(profile_name)
+    for name in GEFU_POLICIES:
+        spec = load_policy_spec(name)
+        path = spec.checkpoint_path(profile_name)
+        if _checkpoint_current(path, cache, profile):
+            _log(f"train {name}: up to date ({path.name})")
+            continue
+        _log(f"train {name} ({profile_name})")
+        train_policy(spec, cache_path, profile, path)
+    for name in ("sb3_ppo_state", "sb3_ppo_dvs"):
+        spec = load_policy_spec(name)
+        path = spec.checkpoint_path()
+        if path.exists():
+            _log(f"baseline {name}: up to date")
+            continue
+        _log(f"baseline {name}")
+        train_baseline(spec.obs, path, curve_dir=REPO_ROOT / "results" / "closed_loop")
+
+
+def open_loop_stage(profile_name: str, cache_path: Path) -> Path:
+    from gefu_sim.evaluation.open_loop import evaluate_offline
+
+    out = REPO_ROOT / "results" / "open_loop" / cache_path.stem
+    stamp = {n: policy_fingerprint(load_policy_spec(n), profile_name) for n in GEFU_POLICIES}
+    stamp_path = out / "stamp.json"
+    if stamp_path.exists() and json.loads(stamp_path.read_text()) == stamp:
+        _log("open loop: up to date")
+        return out
+    _log("open loop: " + ", ".join(GEFU_POLICIES))
+    evaluate_offline([load_policy_spec(n) for n in GEFU_POLICIES], cache_path, REPO_ROOT / "results" / "open_loop",
+                     profile=profile_name)
+    stamp_path.write_text(json.dumps(stamp))
+    return out
+
+
+def closed_loop_stage(profile_name: str) -> dict[str, dict]:
+    out_dir = REPO_ROOT / "results" / "closed_loop"
+    results = {}
+    for name in GEFU_POLICIES + OTHER_POLICIES:
+        spec = load_policy_spec(name)
+        fp = closed_loop_fingerprint(policy_fingerprint(spec, profile_name), DEFAULT_SCENARIOS, EPISODES, SECONDS, SEED)
+        path = out_dir / f"{name}.json"
+        if path.exists() and json.loads(path.read_text()).get("fingerprint") == fp:
+            _log(f"closed loop {name}: up to date")
+        else:
+            _log(f"closed loop {name}")
+            evaluate_closed_loop(make_policy(spec, profile_name), DEFAULT_SCENARIOS, EPISODES, SEED, SECONDS,
+                                 out_dir=out_dir, fingerprint=fp)
+        results[name] = json.loads(path.read_text())
+    return results
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman rank correlation (average ranks for ties)."""
+    def ranks(x):
+        order = np.argsort(x, kind="stable")
+        r = np.empty(len(x))
+        r[order] = np.arange(len(x))
+        for v in np.unique(x):
+            r[x == v] = r[x == v].mean()
+        return r
+    ra, rb = ranks(np.asarray(a, float)), ranks(np.asarray(b, float))
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _open_loop_rows(out: Path) -> dict[tuple[str, str], dict]:
+    with open(out / "metrics.csv") as fh:
+        return {(r["policy"], r["condition"]): r for r in csv.DictReader(fh)}
+
+
+def _cl(results, policy, scenario, key):
+    return results[policy]["intervals"][scenario][key]
+
+
+def _versus(results, a, b, scenario, key="autonomy_pct", higher_better=True) -> str:
+    ma, mb = _cl(results, a, scenario, key), _cl(results, b, scenario, key)
+    overlap = not (ma["lo"] > mb["hi"] or mb["lo"] > ma["hi"]) if np.isfinite(ma["lo"]) and np.isfinite(mb["lo"]) else True
+    better = (ma["mean"] > mb["mean"]) == higher_better
+    verdict = "indistinguishable (95 % intervals overlap)" if overlap else ("better" if better else "worse")
+    return (f"{a.upper()} {ma['mean']:.1f} [{ma['lo']:.1f}, {ma['hi']:.1f}] vs {b.upper()} {mb['mean']:.1f} "
+            f"[{mb['lo']:.1f}, {mb['hi']:.1f}]: {verdict}")
+
+
+def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
+                 command: str) -> Path:
+    ol = _open_loop_rows(open_dir)
+    cache = Cache(cache_path)
+    lines = [f"# gefu-sim reproduce — {profile_name} profile", "",
+             f"Command: `{command}`  ", f"Git commit: `{git_commit()}`  ",
+             f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}  ",
+             f"Duration of this run: {seconds_taken / 60:.1f} min (stages found up to date were not redone)", "",
+             "Every number below was produced by the code in this repository on gefu-sim's own simulated data "
+             f"(cache `{cache_path.name}`, {len(cache)} samples of {cache.protocol.window_ms:g} ms from "
+             f"{len(cache.sources)} one-minute recordings, one per condition). The paper's numbers are from real DDD17 "
+             "driving and are quoted only for orientation.", ""]
+    lines += ["## Open loop (Table II analogue, test split)", "", (open_dir / "table_ii.md").read_text().split("\n", 2)[2],
+              "", "Per condition, RMSE in degrees:", "",
+              "| policy | " + " | ".join(cache.conditions) + " |", "|---|" + "---|" * len(cache.conditions)]
+    for p in GEFU_POLICIES:
+        lines.append(f"| {p} | " + " | ".join(f"{float(ol[(p, c)]['rmse_deg']):.1f}" if (p, c) in ol else "" for c in cache.conditions) + " |")
+    lines += ["", f"![Fig. 2](open_loop/{open_dir.name}/fig2_sequence.png)",
+              f"![Fig. 3](open_loop/{open_dir.name}/fig3_wrong_direction.png)", ""]
+    lines += ["## Closed loop", "", (REPO_ROOT / "results" / "closed_loop" / "compare.md").read_text().split("\n", 3)[3],
+              "", "![comparison](closed_loop/compare.png)", ""]
+    lines += ["## The paper's questions, answered from these numbers", ""]
+    for sc in ("night", "glare", "tunnel"):
+        lines.append(f"- **Fusion vs APS, {sc}** (closed-loop autonomy %): " + "; ".join(
+            _versus(results, f, "aps", sc) for f in ("cmb", "dbl")) + ".")
+    lines.append("- **Fusion vs DVS, stop_and_go** (autonomy %): " + "; ".join(
+        _versus(results, f, "dvs", "stop_and_go") for f in ("cmb", "dbl")) + ".")
+    r_cmb, r_dbl = float(ol[("cmb", "all")]["rmse_deg"]), float(ol[("dbl", "all")]["rmse_deg"])
+    a_cmb = np.mean([_cl(results, "cmb", s, "autonomy_pct")["mean"] for s in DEFAULT_SCENARIOS])
+    a_dbl = np.mean([_cl(results, "dbl", s, "autonomy_pct")["mean"] for s in DEFAULT_SCENARIOS])
+    lines.append(f"- **CMB ≥ DBL?** Open loop: RMSE {r_cmb:.2f}° (CMB) vs {r_dbl:.2f}° (DBL) — "
+                 f"{'holds' if r_cmb <= r_dbl else 'does not hold'} here. Closed loop, autonomy averaged over the "
+                 f"conditions: {a_cmb:.1f} % vs {a_dbl:.1f} % — {'holds' if a_cmb >= a_dbl else 'does not hold'}.")
+    xs, ys, zs = [], [], []
+    for p in GEFU_POLICIES:
+        for sc in DEFAULT_SCENARIOS:
+            if (p, sc) in ol:
+                xs.append(float(ol[(p, sc)]["rmse_deg"]))
+                ys.append(_cl(results, p, sc, "mean_abs_offset_m")["mean"])
+                zs.append(_cl(results, p, sc, "autonomy_pct")["mean"])
+    rho_off, rho_aut = spearman(np.array(xs), np.array(ys)), spearman(np.array(xs), np.array(zs))
+    lines.append(f"- **Does open-loop RMSE predict closed-loop driving?** Over {len(xs)} (model, condition) pairs, "
+                 f"Spearman ρ between open-loop RMSE and closed-loop mean |offset| is {rho_off:+.2f}, and between "
+                 f"open-loop RMSE and autonomy {rho_aut:+.2f} (a perfect predictor would give +1 and −1; Codevilla et al. "
+                 "2018 found offline metrics weakly predictive of driving quality).")
+    order_ours = sorted(("aps", "dvs", "cmb", "dbl"), key=lambda p: float(ol[(p, "all")]["rmse_deg"]))
+    lines += ["", "## Where we differ from the paper", "",
+              f"- Open-loop ranking here (best first, by RMSE): {', '.join(p.upper() for p in order_ours)}; the paper's "
+              "on DDD17: CMB, DVS, DBL, APS.",
+              f"- Our errors are measured on steering-wheel angles of a simulated expert with DART noise (labels span "
+              f"{cache.steering_deg.min():.0f}° to {cache.steering_deg.max():.0f}°), from {len(cache.sources)} minutes "
+              "of data trained with the quick profile (ResNet18 at 64×64, 8 epochs at most) — the paper trains ResNet50 "
+              "at 200×200 on 12 h of real driving for 100 epochs. Small data and small inputs cap what any model learns, "
+              "and the renderer's scenes are simpler than real roads (box scenery, no weather texture).",
+              "- The closed loop measures what the paper cannot: errors compound, and a model whose open-loop error is "
+              "dominated by the expert's noisy corrections may still drive, or fail, differently.", "",
+              "## Index", "",
+              f"- Open-loop tables and figures: `results/open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, "
+              "predictions_*.csv, fig2_sequence.png, fig3_wrong_direction.png)",
+              "- Closed-loop tables: `results/closed_loop/<policy>.{csv,json,md}`, `compare.md`, `compare.png`; "
+              "SB3 training curves `sb3_ppo_*_curve.{csv,png}`",
+              "- Rollout videos: `results/closed_loop/videos/<policy>_<scenario>.mp4`",
+              "- Benchmarks: `results/bench/*.json`", ""]
+    path = REPO_ROOT / "results" / "README.md"
+    tmp = path.with_name(".README.md.partial")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+    return path
+
+
+def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --profile quick") -> Path:
+    from gefu_sim.evaluation.compare import compare
+
+    t0 = time.perf_counter()
+    _log(f"data ({profile_name})")
+    cache_path = sim_cache(profile_name)
+    train_stage(profile_name, cache_path)
+    open_dir = open_loop_stage(profile_name, cache_path)
+    results = closed_loop_stage(profile_name)
+    compare(list(GEFU_POLICIES + OTHER_POLICIES), REPO_ROOT / "results" / "closed_loop")
+    path = write_report(profile_name, cache_path, open_dir, results, time.perf_counter() - t0, command)
+    _log(f"wrote {path}")
+    return path
