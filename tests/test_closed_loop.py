@@ -135,3 +135,14 @@ if __name__ == "__main__":
     steps, elapsed = r.stdout.split()[-2:]
     assert int(steps) >= 512 and float(elapsed) == pytest.approx(2.0)
     assert (tmp_path / "ppo.zip").exists() and (tmp_path / "ppo_curve.png").exists()
+
+
+def test_rank_correlation_matches_scipy():
+    from scipy.stats import spearmanr
+
+    from gefu_sim.reproduce import spearman
+
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 5, 40).astype(float)  # with ties
+    b = a + rng.normal(0, 2, 40)
+    assert spearman(a, b) == pytest.approx(spearmanr(a, b).statistic)
