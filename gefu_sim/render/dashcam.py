@@ -131,7 +131,7 @@ class DashcamRenderer:
     # ---------------------------------------------------------------- per frame
     def render(self, position: np.ndarray, heading: float, vehicles: list = (), tunnel_inside: bool = False) -> np.ndarray:
         """Irradiance image for the car at `position` (world m) with `heading` (rad)."""
-        cfg, lt = self.config, self.lighting
+        cfg = self.config
         cam_xy = np.asarray(position, dtype=np.float64) + cfg.forward_m * np.array([math.cos(heading), math.sin(heading)])
         self.ground.ensure(cam_xy)
         image = self._sky.copy()
