@@ -25,6 +25,8 @@ from gefu_sim.policies.base import EnvControl, Policy
 
 DEFAULT_SCENARIOS = ("day", "dusk", "night", "tunnel", "glare", "fog", "stop_and_go", "fast")
 INTERVENTION_OFFSET_M = 1.0
+VIDEO_SECONDS = 10.0  # rollout videos: the first 10 s of the first episode, at half resolution
+VIDEO_SCALE = 0.5
 HEADLINE = ("autonomy_pct", "mean_abs_offset_m", "in_lane_pct", "offroad_rate", "completion_pct")
 
 
@@ -79,10 +81,11 @@ def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, second
                     t["departure"].append(infos["departure"][i] or "")
                     t["wheel_deg"].append(policy.predicted_wheel_deg[i])
                     t["expert_wheel_deg"].append(expert_deg[i])
-                if frames is not None:
+                if frames is not None and len(frames) < VIDEO_SECONDS * sc.policy_hz:
                     top = envs.call("topdown_image")[0]
-                    frames.append(video_panel(obs["aps"][0], obs["dvs"][0], top, sc.name, policy.name,
-                                              float(policy.predicted_wheel_deg[0]), float(expert_deg[0])))
+                    panel = video_panel(obs["aps"][0], obs["dvs"][0], top, sc.name, policy.name,
+                                        float(policy.predicted_wheel_deg[0]), float(expert_deg[0]))
+                    frames.append(cv2.resize(panel, None, fx=VIDEO_SCALE, fy=VIDEO_SCALE, interpolation=cv2.INTER_AREA))
                 if bar is not None:
                     bar.update(min(n, episodes - first))
             for i in range(min(n, episodes - first)):
