@@ -29,7 +29,7 @@ from gefu_sim.policies.specs import load_policy_spec
 
 GEFU_POLICIES = ("aps", "dvs", "cmb", "dbl", "maqueda", "pilotnet")
 OTHER_POLICIES = ("expert", "straight", "sb3_ppo_state", "sb3_ppo_dvs")
-EPISODES, SECONDS, SEED = 3, 20.0, 0
+EPISODES, SECONDS, SEED = 2, 15.0, 0
 
 
 def _log(msg: str) -> None:

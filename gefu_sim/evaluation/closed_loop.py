@@ -98,8 +98,8 @@ def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, second
     return results
 
 
-def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 3, seed: int = 0,
-                         seconds: float | None = 20.0, n_envs: int = 2, out_dir: Path | None = Path("results/closed_loop"),
+def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 2, seed: int = 0,
+                         seconds: float | None = 15.0, n_envs: int = 2, out_dir: Path | None = Path("results/closed_loop"),
                          videos: bool = True, progress: bool = True, fingerprint: str | None = None) -> dict:
     scenarios = list(scenarios)
     for name in scenarios:
