@@ -109,7 +109,13 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
             r[x == v] = r[x == v].mean()
         return r
     ra, rb = ranks(np.asarray(a, float)), ranks(np.asarray(b, float))
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")  # undefined without variation
     return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _rho(value: float) -> str:
+    return "undefined (one side does not vary)" if not np.isfinite(value) else f"{value:+.2f}"
 
 
 def _open_loop_rows(out: Path) -> dict[tuple[str, str], dict]:
@@ -125,9 +131,19 @@ def _versus(results, a, b, scenario, key="autonomy_pct", higher_better=True) -> 
     ma, mb = _cl(results, a, scenario, key), _cl(results, b, scenario, key)
     overlap = not (ma["lo"] > mb["hi"] or mb["lo"] > ma["hi"]) if np.isfinite(ma["lo"]) and np.isfinite(mb["lo"]) else True
     better = (ma["mean"] > mb["mean"]) == higher_better
-    verdict = "indistinguishable (95 % intervals overlap)" if overlap else ("better" if better else "worse")
-    return (f"{a.upper()} {ma['mean']:.1f} [{ma['lo']:.1f}, {ma['hi']:.1f}] vs {b.upper()} {mb['mean']:.1f} "
-            f"[{mb['lo']:.1f}, {mb['hi']:.1f}]: {verdict}")
+    if ma["mean"] == mb["mean"]:
+        verdict = "equal"
+    elif overlap:
+        verdict = f"{'ahead' if better else 'behind'}, but the 95 % intervals overlap"
+    else:
+        verdict = "better" if better else "worse"
+    return (f"{a.upper()} {ma['mean']:.2f} [{ma['lo']:.2f}, {ma['hi']:.2f}] vs {b.upper()} {mb['mean']:.2f} "
+            f"[{mb['lo']:.2f}, {mb['hi']:.2f}]: {verdict}")
+
+
+def _both(results, a, b, scenario) -> str:
+    return (f"autonomy % {_versus(results, a, b, scenario)}; mean abs offset (m) "
+            f"{_versus(results, a, b, scenario, 'mean_abs_offset_m', higher_better=False)}")
 
 
 def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
@@ -152,11 +168,20 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
     lines += ["## Closed loop", "", (REPO_ROOT / "results" / "closed_loop" / "compare.md").read_text().split("\n", 3)[3],
               "", "![comparison](closed_loop/compare.png)", ""]
     lines += ["## The paper's questions, answered from these numbers", ""]
+    easy = [sc for sc in DEFAULT_SCENARIOS if "straight" in results
+            and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
+    if easy:
+        lines.append(f"- Caveat first: in {', '.join(easy)} even the straight (zero-steering) policy keeps 100 % autonomy "
+                     f"over these {SECONDS:g} s episodes (those roads start nearly straight), so there autonomy cannot "
+                     "separate the models; the mean offset still can.")
     for sc in ("night", "glare", "tunnel"):
-        lines.append(f"- **Fusion vs APS, {sc}** (closed-loop autonomy %): " + "; ".join(
-            _versus(results, f, "aps", sc) for f in ("cmb", "dbl")) + ".")
-    lines.append("- **Fusion vs DVS, stop_and_go** (autonomy %): " + "; ".join(
-        _versus(results, f, "dvs", "stop_and_go") for f in ("cmb", "dbl")) + ".")
+        lines.append(f"- **Fusion vs APS, {sc}**: " + " — ".join(f"{_both(results, f, 'aps', sc)}" for f in ("cmb", "dbl"))
+                     + f". Open-loop RMSE (deg): " + ", ".join(
+                         f"{p.upper()} {float(ol[(p, sc)]['rmse_deg']):.1f}" for p in ("aps", "cmb", "dbl") if (p, sc) in ol) + ".")
+    lines.append("- **Fusion vs DVS, stop_and_go**: " + " — ".join(_both(results, f, "dvs", "stop_and_go")
+                                                                    for f in ("cmb", "dbl")) + ". Open-loop RMSE (deg): "
+                 + ", ".join(f"{p.upper()} {float(ol[(p, 'stop_and_go')]['rmse_deg']):.1f}" for p in ("dvs", "cmb", "dbl")
+                             if (p, "stop_and_go") in ol) + ".")
     r_cmb, r_dbl = float(ol[("cmb", "all")]["rmse_deg"]), float(ol[("dbl", "all")]["rmse_deg"])
     a_cmb = np.mean([_cl(results, "cmb", s, "autonomy_pct")["mean"] for s in DEFAULT_SCENARIOS])
     a_dbl = np.mean([_cl(results, "dbl", s, "autonomy_pct")["mean"] for s in DEFAULT_SCENARIOS])
@@ -172,9 +197,9 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
                 zs.append(_cl(results, p, sc, "autonomy_pct")["mean"])
     rho_off, rho_aut = spearman(np.array(xs), np.array(ys)), spearman(np.array(xs), np.array(zs))
     lines.append(f"- **Does open-loop RMSE predict closed-loop driving?** Over {len(xs)} (model, condition) pairs, "
-                 f"Spearman ρ between open-loop RMSE and closed-loop mean |offset| is {rho_off:+.2f}, and between "
-                 f"open-loop RMSE and autonomy {rho_aut:+.2f} (a perfect predictor would give +1 and −1; Codevilla et al. "
-                 "2018 found offline metrics weakly predictive of driving quality).")
+                 f"Spearman ρ between open-loop RMSE and closed-loop mean abs offset is {_rho(rho_off)}, and between "
+                 f"open-loop RMSE and autonomy {_rho(rho_aut)} (a perfect predictor would give +1 and −1; Codevilla et al. "
+                 "2018 found offline metrics only weakly predictive of driving quality).")
     order_ours = sorted(("aps", "dvs", "cmb", "dbl"), key=lambda p: float(ol[(p, "all")]["rmse_deg"]))
     lines += ["", "## Where we differ from the paper", "",
               f"- Open-loop ranking here (best first, by RMSE): {', '.join(p.upper() for p in order_ours)}; the paper's "
@@ -185,7 +210,10 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
               "at 200×200 on 12 h of real driving for 100 epochs. Small data and small inputs cap what any model learns, "
               "and the renderer's scenes are simpler than real roads (box scenery, no weather texture).",
               "- The closed loop measures what the paper cannot: errors compound, and a model whose open-loop error is "
-              "dominated by the expert's noisy corrections may still drive, or fail, differently.", "",
+              "dominated by the expert's noisy corrections may still drive, or fail, differently.",
+              "- Labels during full stops (stop_and_go) are an artefact of the expert: its feedback gains are floored at "
+              "3 m/s, so at a standstill it commands near-saturated corrections for small offsets that the car cannot act "
+              "on; open-loop errors in that condition are dominated by these samples.", "",
               "## Index", "",
               f"- Open-loop tables and figures: `results/open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, "
               "predictions_*.csv, fig2_sequence.png, fig3_wrong_direction.png)",

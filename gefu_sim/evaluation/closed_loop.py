@@ -130,10 +130,10 @@ def _atomic_text(path: Path, text: str) -> None:
 
 
 def format_table(result: dict) -> str:
-    cols = [("autonomy_pct", "autonomy %"), ("mean_abs_offset_m", "mean |off| m"), ("rms_offset_m", "RMS off m"),
+    cols = [("autonomy_pct", "autonomy %"), ("mean_abs_offset_m", "mean abs offset m"), ("rms_offset_m", "RMS off m"),
             ("sdlp_m", "SDLP m"), ("in_lane_pct", "in lane %"), ("lane_departures_per_km", "departures/km"),
             ("offroad_rate", "off-road"), ("crash_rate", "crash"), ("completion_pct", "completion %"),
-            ("survival_s", "survival s"), ("steering_smoothness_deg_per_s", "|dsteer| deg/s"),
+            ("survival_s", "survival s"), ("steering_smoothness_deg_per_s", "steering rate deg/s"),
             ("expert_rmse_deg", "vs expert RMSE deg"), ("expert_direction_acc", "vs expert dir.")]
     lines = [f"| scenario | {' | '.join(c[1] for c in cols)} |", "|---" * (len(cols) + 1) + "|"]
     for s, m in result["intervals"].items():

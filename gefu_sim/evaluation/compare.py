@@ -10,7 +10,7 @@ import numpy as np
 
 from gefu_sim.errors import UserError
 
-METRICS = (("autonomy_pct", "autonomy (%)"), ("mean_abs_offset_m", "mean |offset| (m)"),
+METRICS = (("autonomy_pct", "autonomy (%)"), ("mean_abs_offset_m", "mean abs offset (m)"),
            ("in_lane_pct", "in lane (%)"), ("offroad_rate", "off-road rate"), ("completion_pct", "completion (%)"))
 
 
