@@ -1,0 +1,283 @@
+"""The training cache: recordings → aligned, cropped, split samples in one chunked HDF5 file.
+
+Layout (N samples; S×S the crop):
+  aps           uint8  (N, S, S)      latest APS frame at the window's end (sample-and-hold)
+  events        uint8  (N, 2, S, S)   ON/OFF counts of the window, saturating at 255
+  steering_deg  float32 (N,)          steering-wheel angle at window end + look-ahead (ISO)
+  speed_kmh     float32 (N,)
+  t_s           float64 (N,)          window end, s since the recording's first event
+  recording     int16  (N,)           index into attrs["sources"]
+  condition     int16  (N,)           index into attrs["conditions"]
+  split         uint8  (N,)           0 train, 1 test, 2 train sample dropped by balancing
+attrs: gefu_format="cache", protocol, crop, sources, conditions, event_scaling and
+label_scaling (JSON, fitted on the kept training samples), fingerprint.
+
+Built streaming, one recording and one batch at a time (memory independent of length),
+into a temporary file renamed on success.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from gefu_sim.data.protocol import DROPPED, TEST, TRAIN, LabelScaling, ProtocolConfig, balance, split_codes
+from gefu_sim.data.reader import DataError, ExportRecording, RawRecording, detect_format, open_h5
+from gefu_sim.sensors.inputs import EventScaling, EventStatsAccumulator, crop
+
+CROP = 200
+BATCH = 256
+CHUNK = 32
+
+
+def fingerprint(paths: list[Path], cfg: ProtocolConfig, crop_px: int) -> str:
+    h = hashlib.sha256(cfg.to_json().encode() + str(crop_px).encode())
+    for p in paths:
+        st = p.stat()
+        h.update(f"{p.resolve()}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:16]
+
+
+def expand_sources(sources: list[str | Path]) -> list[Path]:
+    """Files, or folders of .hdf5/.h5 files, in a stable order."""
+    out = []
+    for s in map(Path, sources):
+        if s.is_dir():
+            found = sorted([*s.glob("*.hdf5"), *s.glob("*.h5")])
+            if not found:
+                raise DataError(f"{s}: folder holds no .hdf5/.h5 recordings")
+            out.extend(found)
+        elif s.exists():
+            out.append(s)
+        else:
+            raise DataError(f"{s}: no such file or folder")
+    return out
+
+
+class _Samples:
+    """Append-only writer of the cache's datasets, batch by batch."""
+
+    def __init__(self, h5: h5py.File, crop_px: int) -> None:
+        self.h5, self.n = h5, 0
+        s = crop_px
+        spec = {
+            "aps": ((s, s), np.uint8), "events": ((2, s, s), np.uint8), "steering_deg": ((), np.float32),
+            "speed_kmh": ((), np.float32), "t_s": ((), np.float64), "recording": ((), np.int16),
+            "condition": ((), np.int16), "split": ((), np.uint8),
+        }
+        for name, (shape, dtype) in spec.items():
+            # Measured on sim data: lzf shrinks the sparse event counts ~9x but APS frames only ~1.4x
+            # at most of the write time, so APS stays uncompressed.
+            compression = "lzf" if name == "events" else None
+            h5.create_dataset(name, (0, *shape), dtype=dtype, maxshape=(None, *shape), chunks=(CHUNK, *shape),
+                              compression=compression)
+
+    def append(self, batch: dict[str, np.ndarray]) -> None:
+        k = len(batch["split"])
+        for name, values in batch.items():
+            ds = self.h5[name]
+            ds.resize((self.n + k, *ds.shape[1:]))
+            ds[self.n : self.n + k] = values
+        self.n += k
+
+
+def _raw_samples(rec: RawRecording, cfg: ProtocolConfig, crop_px: int):
+    """Yield per-window (aps, events, t_end_us, host_offset, n_events) of a raw recording."""
+    latest = None
+    for win in rec.iter_counts(cfg.window_us):
+        if win.frames:
+            latest = win.frames[-1][1]
+        if latest is None:
+            continue  # no APS frame yet: nothing to pair the events with
+        yield (crop(latest, crop_px, crop_px), np.minimum(crop(win.counts, crop_px, crop_px), 255).astype(np.uint8),
+               win.t_end_us, win.host_offset_us, win.n_events)
+
+
+def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig = ProtocolConfig(),
+                crop_px: int = CROP, rotate180: bool = False, progress: bool = True) -> dict:
+    """Turn recordings (raw or export) into a training cache. Returns a summary dict."""
+    paths = expand_sources(sources)
+    kinds = [_validate(p, rotate180) for p in paths]  # every source checked before any work
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial")
+    rng = np.random.default_rng(cfg.seed)
+    conditions: list[str] = []
+    stats = EventStatsAccumulator()
+    n_events = 0
+    train_labels = []
+    try:
+        with h5py.File(tmp, "w") as h5:
+            samples = _Samples(h5, crop_px)
+            for rec_index, (path, kind) in enumerate(zip(tqdm(paths, desc="dataset build", unit="recording",
+                                                                   disable=not progress), kinds)):
+                if kind == "raw":
+                    n_events += _add_raw(RawRecording(path, rotate180=rotate180), rec_index, cfg, crop_px, samples,
+                                         conditions, stats, train_labels, rng, progress)
+                elif kind == "export":
+                    _add_export(ExportRecording(path), rec_index, cfg, crop_px, samples, conditions, stats,
+                                train_labels, rng)
+            if samples.n == 0:
+                raise DataError("the sources produced no samples (are the recordings shorter than one window?)")
+            if not train_labels:
+                raise DataError("no training samples: recordings shorter than the split's train_s, or all dropped")
+            h5.attrs["gefu_format"] = "cache"
+            h5.attrs["protocol"] = cfg.to_json()
+            h5.attrs["crop"] = crop_px
+            h5.attrs["sources"] = json.dumps([str(p) for p in paths])
+            h5.attrs["conditions"] = json.dumps(conditions)
+            h5.attrs["event_scaling"] = json.dumps(stats.finish().to_dict())
+            h5.attrs["label_scaling"] = json.dumps(LabelScaling.fit(np.concatenate(train_labels)).to_dict())
+            h5.attrs["fingerprint"] = fingerprint(paths, cfg, crop_px)
+            split = h5["split"][:]
+            summary = {"out": str(out), "samples": int(samples.n), "events": int(n_events),
+                       "train": int(np.sum(split == TRAIN)), "test": int(np.sum(split == TEST)),
+                       "dropped": int(np.sum(split == DROPPED)), "recordings": len(paths)}
+        os.replace(tmp, out)
+        return summary
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _validate(path: Path, rotate180: bool) -> str:
+    """Open a source once (the readers check streams, clocks and signals); its format."""
+    with open_h5(path) as probe:
+        kind = detect_format(probe)
+    if kind == "raw":
+        rec = RawRecording(path, rotate180=rotate180)
+        for needed in ("steering_wheel_angle", "vehicle_speed"):
+            if needed not in rec.signals or len(rec.signals[needed][0]) == 0:
+                rec.close()
+                raise DataError(f"{path}: missing signal {needed}; DDD17 recordings carry it in /{needed}/data")
+        rec.close()
+    elif kind == "export":
+        rec = ExportRecording(path)
+        missing = [n for n in ("steering_wheel_angle", "vehicle_speed") if n not in rec.signals]
+        rec.close()
+        if missing:
+            raise DataError(f"{path}: the export lacks the {missing[0]} column")
+    else:
+        raise DataError(f"{path}: neither a raw DDD17 recording nor a ddd20-utils export"
+                        + (" (it is already a gefu-sim cache)" if kind == "cache" else ""))
+    return kind
+
+
+def _finish_batch(batch, rec_index, cond_index, t0_us, cfg, rng, stats, train_labels, samples, steering, speed):
+    t_s = (np.array(batch["t_end"]) - t0_us) * 1e-6
+    split = balance(split_codes(t_s, cfg), steering, speed, cfg, rng)
+    events = np.stack(batch["events"])
+    stats.update(events[split == TRAIN])
+    train_labels.append(steering[split == TRAIN])
+    samples.append({
+        "aps": np.stack(batch["aps"]), "events": events, "steering_deg": steering.astype(np.float32),
+        "speed_kmh": speed.astype(np.float32), "t_s": t_s, "recording": np.full(len(t_s), rec_index, np.int16),
+        "condition": np.full(len(t_s), cond_index, np.int16), "split": split,
+    })
+
+
+def _condition_index(conditions: list[str], name: str) -> int:
+    if name not in conditions:
+        conditions.append(name)
+    return conditions.index(name)
+
+
+def _add_raw(rec, rec_index, cfg, crop_px, samples, conditions, stats, train_labels, rng, progress) -> int:
+    cond = _condition_index(conditions, rec.condition)
+    batch = {"aps": [], "events": [], "t_end": [], "offset": []}
+    t0 = None
+    n_events = 0
+    total = (rec.host_end_us - rec.host_start_us) / cfg.window_us
+    bar = tqdm(total=int(total), desc=rec.path.name, unit="window", disable=not progress, leave=False)
+
+    def flush():
+        t_end = np.array(batch["t_end"])
+        host = t_end + np.array(batch["offset"])
+        steering = rec.signal_at("steering_wheel_angle", host + int(cfg.lookahead_ms * 1000))
+        speed = rec.signal_at("vehicle_speed", host)
+        _finish_batch(batch, rec_index, cond, t0, cfg, rng, stats, train_labels, samples, steering, speed)
+        for v in batch.values():
+            v.clear()
+
+    for aps, events, t_end, offset, n in _raw_samples(rec, cfg, crop_px):
+        t0 = t_end - cfg.window_us if t0 is None else t0
+        batch["aps"].append(aps)
+        batch["events"].append(events)
+        batch["t_end"].append(t_end)
+        batch["offset"].append(offset)
+        n_events += n
+        bar.update(1)
+        if len(batch["t_end"]) >= BATCH:
+            flush()
+    if batch["t_end"]:
+        flush()
+    bar.close()
+    rec.close()
+    return n_events
+
+
+def _add_export(rec: ExportRecording, rec_index, cfg, crop_px, samples, conditions, stats, train_labels, rng) -> None:
+    cond = _condition_index(conditions, rec.condition)
+    t_us = (rec.timestamp_s * 1e6).astype(np.int64)
+    bin_us = int(np.median(np.diff(t_us))) if len(t_us) > 1 else cfg.window_us
+    steps = int(round(cfg.lookahead_ms * 1000 / max(bin_us, 1)))
+    steer_all = rec.signals["steering_wheel_angle"]
+    for a in range(0, rec.n, BATCH):
+        idx = np.arange(a, min(a + BATCH, rec.n))
+        batch = {
+            "aps": [crop(rec.aps(i), crop_px, crop_px) for i in idx],
+            "events": [np.minimum(crop(rec.events_counts(i), crop_px, crop_px), 255).astype(np.uint8) for i in idx],
+            "t_end": list(t_us[idx] + bin_us),  # export timestamps are bin starts
+        }
+        steering = steer_all[np.minimum(idx + steps, rec.n - 1)]
+        speed = rec.signals["vehicle_speed"][idx]
+        _finish_batch(batch, rec_index, cond, t_us[0], cfg, rng, stats, train_labels, samples, steering, speed)
+    rec.close()
+
+
+class Cache:
+    """Read access to a cache file (metadata at open; arrays on demand)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        with open_h5(self.path) as h5:
+            if detect_format(h5) != "cache":
+                raise DataError(f"{self.path}: not a gefu-sim cache; build one with `gefu-sim dataset build`")
+            a = h5.attrs
+            self.protocol = ProtocolConfig(**json.loads(a["protocol"]))
+            self.crop = int(a["crop"])
+            self.sources = json.loads(a["sources"])
+            self.conditions = json.loads(a["conditions"])
+            self.event_scaling = EventScaling.from_dict(json.loads(a["event_scaling"]))
+            self.label_scaling = LabelScaling.from_dict(json.loads(a["label_scaling"]))
+            self.fingerprint = str(a["fingerprint"])
+            self.split = h5["split"][:]
+            self.steering_deg = h5["steering_deg"][:]
+            self.speed_kmh = h5["speed_kmh"][:]
+            self.condition = h5["condition"][:]
+            self.t_s = h5["t_s"][:]
+            self.recording = h5["recording"][:]
+        self._h5 = None
+
+    def __len__(self) -> int:
+        return len(self.split)
+
+    def indices(self, split: int) -> np.ndarray:
+        return np.flatnonzero(self.split == split)
+
+    def sample(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(aps S×S uint8, events 2×S×S uint8) of sample i; opens the file per process."""
+        if self._h5 is None or self._pid != os.getpid():
+            self._h5, self._pid = h5py.File(self.path, "r"), os.getpid()
+        return self._h5["aps"][i], self._h5["events"][i]
+
+    def __getstate__(self):  # DataLoader workers reopen the file themselves
+        state = dict(self.__dict__)
+        state["_h5"] = None
+        return state

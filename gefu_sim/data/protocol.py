@@ -1,0 +1,127 @@
+"""The GEFU data protocol (paper §III-A/§III-C; Maqueda et al.'s code): windows, split,
+balancing, label scaling and training augmentation. Pure functions over arrays.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+
+from gefu_sim.config import require
+
+TRAIN, TEST, DROPPED = 0, 1, 2  # split codes; DROPPED = a training sample removed by balancing
+SPLIT_NAMES = {TRAIN: "train", TEST: "test", DROPPED: "dropped"}
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """window_ms: event integration window (the paper studies 10/25/50/100/200 ms).
+    lookahead_ms: label taken this long after the window's end (Maqueda's code: 6 frames).
+    Split: each recording is cut into sequence_s sequences, the first train_s of each to
+    training, the rest to test. Balancing (training only): samples with |steering| <
+    small_steer_deg or speed < min_speed_kmh are kept with probability keep_fraction."""
+
+    window_ms: float = 50.0
+    lookahead_ms: float = 0.0
+    sequence_s: float = 60.0
+    train_s: float = 40.0
+    small_steer_deg: float = 5.0
+    min_speed_kmh: float = 20.0
+    keep_fraction: float = 0.3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        require(1 <= self.window_ms <= 1000, "window_ms", self.window_ms, "in [1, 1000] ms")
+        require(0 <= self.lookahead_ms <= 5000, "lookahead_ms", self.lookahead_ms, "in [0, 5000] ms")
+        require(0 < self.train_s < self.sequence_s, "train_s", self.train_s, "in (0, sequence_s)")
+        require(0 <= self.keep_fraction <= 1, "keep_fraction", self.keep_fraction, "in [0, 1]")
+        require(self.small_steer_deg >= 0 and self.min_speed_kmh >= 0, "small_steer_deg/min_speed_kmh",
+                (self.small_steer_deg, self.min_speed_kmh), ">= 0")
+
+    @property
+    def window_us(self) -> int:
+        return int(round(self.window_ms * 1000))
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+
+def split_codes(t_rel_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
+    """TRAIN for the first train_s of every sequence_s sequence of a recording, else TEST."""
+    return np.where(np.mod(t_rel_s, cfg.sequence_s) < cfg.train_s, TRAIN, TEST).astype(np.uint8)
+
+
+def balance(split: np.ndarray, steering_deg: np.ndarray, speed_kmh: np.ndarray, cfg: ProtocolConfig,
+            rng: np.random.Generator) -> np.ndarray:
+    """Mark ~(1 − keep_fraction) of the small-steering or slow training samples DROPPED.
+    The test split is never touched. Returns a new array."""
+    out = split.copy()
+    easy = (split == TRAIN) & ((np.abs(steering_deg) < cfg.small_steer_deg) | (speed_kmh < cfg.min_speed_kmh))
+    drop = easy & (rng.random(split.shape) >= cfg.keep_fraction)
+    out[drop] = DROPPED
+    return out
+
+
+@dataclass(frozen=True)
+class LabelScaling:
+    """Maqueda et al.: clip the steering to mean ± 3σ of the training labels, then map
+    [mean − 3σ, mean + 3σ] linearly onto [−1, 1]. Degrees in, unitless out."""
+
+    mean_deg: float
+    std_deg: float
+
+    @classmethod
+    def fit(cls, steering_deg: np.ndarray) -> "LabelScaling":
+        if len(steering_deg) == 0:
+            raise ValueError("no training labels to fit the label scaling on")
+        return cls(float(np.mean(steering_deg)), float(max(np.std(steering_deg), 1e-3)))
+
+    @property
+    def bounds_deg(self) -> tuple[float, float]:
+        return self.mean_deg - 3 * self.std_deg, self.mean_deg + 3 * self.std_deg
+
+    def normalise(self, steering_deg):
+        lo, hi = self.bounds_deg
+        return (np.clip(steering_deg, lo, hi) - self.mean_deg) / (3 * self.std_deg)
+
+    def degrees(self, normalised):
+        return np.asarray(normalised) * 3 * self.std_deg + self.mean_deg
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LabelScaling":
+        return cls(float(d["mean_deg"]), float(d["std_deg"]))
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training augmentation, applied identically to the APS and event images."""
+
+    max_scale: float = 0.1  # ± relative zoom
+    max_rotation_deg: float = 5.0
+    max_shift_px: float = 10.0
+    max_brightness: float = 0.25  # APS gain 1 ± this
+    flip_probability: float = 0.5  # horizontal flip, label negated
+
+
+def augment(aps: np.ndarray, events: np.ndarray, steering: float, rng: np.random.Generator,
+            cfg: AugmentConfig = AugmentConfig()) -> tuple[np.ndarray, np.ndarray, float]:
+    """Random similarity transform + brightness + flip of one sample (uint8 H×W APS,
+    (2, H, W) counts). A horizontal flip mirrors the road, so the steering label flips sign."""
+    h, w = aps.shape
+    angle = rng.uniform(-cfg.max_rotation_deg, cfg.max_rotation_deg)
+    scale = 1 + rng.uniform(-cfg.max_scale, cfg.max_scale)
+    m = cv2.getRotationMatrix2D((w / 2, h / 2), angle, scale)
+    m[:, 2] += rng.uniform(-cfg.max_shift_px, cfg.max_shift_px, 2)
+    warp = lambda img, interp: cv2.warpAffine(img, m, (w, h), flags=interp, borderMode=cv2.BORDER_REFLECT)  # noqa: E731
+    gain = 1 + rng.uniform(-cfg.max_brightness, cfg.max_brightness)
+    aps_out = np.clip(warp(aps, cv2.INTER_LINEAR).astype(np.float32) * gain, 0, 255).astype(np.uint8)
+    ev_out = np.stack([warp(events[c], cv2.INTER_NEAREST) for c in range(2)])
+    if rng.random() < cfg.flip_probability:
+        aps_out, ev_out, steering = aps_out[:, ::-1].copy(), ev_out[:, :, ::-1].copy(), -steering
+    return aps_out, ev_out, steering
