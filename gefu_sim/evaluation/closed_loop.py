@@ -57,6 +57,12 @@ def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, second
     sc = load_scenario(scenario)
     length_s = seconds or sc.episode_s
     n = max(1, min(n_envs, episodes))
+    if n > 1:
+        # The env processes keep the cores busy; inference with several torch threads beside them
+        # oversubscribes the CPU, so the policy gets what the envs leave (at least one thread).
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) - n + 1))
     fns = [partial(make_env, sc, intervention_offset_m=INTERVENTION_OFFSET_M, episode_s=length_s) for _ in range(n)]
     envs = gym.vector.AsyncVectorEnv(fns) if n > 1 else gym.vector.SyncVectorEnv(fns)
     control = EnvControl(sc.steering_ratio, STEERING_RANGE_RAD[sc.task])
