@@ -176,7 +176,7 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
                      "separate the models; the mean offset still can.")
     for sc in ("night", "glare", "tunnel"):
         lines.append(f"- **Fusion vs APS, {sc}**: " + " — ".join(f"{_both(results, f, 'aps', sc)}" for f in ("cmb", "dbl"))
-                     + f". Open-loop RMSE (deg): " + ", ".join(
+                     + ". Open-loop RMSE (deg): " + ", ".join(
                          f"{p.upper()} {float(ol[(p, sc)]['rmse_deg']):.1f}" for p in ("aps", "cmb", "dbl") if (p, sc) in ol) + ".")
     lines.append("- **Fusion vs DVS, stop_and_go**: " + " — ".join(_both(results, f, "dvs", "stop_and_go")
                                                                     for f in ("cmb", "dbl")) + ". Open-loop RMSE (deg): "

@@ -3,13 +3,11 @@ profile, fp32 beside bf16 autocast + channels_last, measured in the same run (2 
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from gefu_sim.bench.common import print_table, write_results
+from gefu_sim.bench.common import median_seconds, print_table, write_results
 from gefu_sim.models.networks import build_model
 from gefu_sim.models.train import cpu_has_bf16_matmul
 
@@ -20,17 +18,6 @@ CASES = [  # (model, architecture, backbone, input side, profile)
     ("GEFU@2", "gefu2", "resnet18", 64, "quick"),
     ("PilotNet", "pilotnet", "none", 64, "quick"),
 ]
-
-
-def _median_time(fn, repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def measure(arch: str, backbone: str, side: int, bf16: bool, repeats: int, device: torch.device) -> dict:
@@ -51,8 +38,8 @@ def measure(arch: str, backbone: str, side: int, bf16: bool, repeats: int, devic
         return run
 
     model.eval()
-    lat1 = _median_time(infer(1), repeats)
-    lat32 = _median_time(infer(32), max(2, repeats // 3))
+    lat1 = median_seconds(infer(1), repeats)
+    lat32 = median_seconds(infer(32), max(2, repeats // 3))
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     x = torch.rand(32, channels, side, side, device=device).contiguous(memory_format=fmt)
@@ -67,7 +54,7 @@ def measure(arch: str, backbone: str, side: int, bf16: bool, repeats: int, devic
         opt.step()
         sync()
 
-    train_s = _median_time(step, max(2, repeats // 3), warmup=1)
+    train_s = median_seconds(step, max(2, repeats // 3), warmup=1)
     return {"latency_b1_ms": 1000 * lat1, "latency_b32_ms": 1000 * lat32, "train_samples_per_s": 32 / train_s}
 
 

@@ -7,7 +7,6 @@ rejects unknown keys; errors name the file, the key and the allowed range.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -166,22 +165,10 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     }
     if "name" not in data or "description" not in data:
         raise ConfigError(f"{source}: needs top-level keys name and description")
-    top = from_table(_TopLevel, data, source)
-    return Scenario(**dataclasses.asdict(top), **sub, source=source)
-
-
-@dataclass(frozen=True)
-class _TopLevel:
-    name: str
-    description: str
-    task: str = "country_road"
-    episode_s: float = 60.0
-    sim_hz: int = 100
-    policy_hz: int = 20
-    steering_ratio: float = 16.0
-
-    def __post_init__(self) -> None:
-        require(self.task in TASKS, "task", self.task, f"one of {', '.join(TASKS)}")
+    clash = sorted(set(data) & (set(sub) | {"source"}))
+    if clash:
+        raise ConfigError(f"{source}: {', '.join(clash)} must be tables ([{clash[0]}]), not top-level values")
+    return from_table(Scenario, {**data, **sub, "source": source}, source)
 
 
 def scenario_names() -> list[str]:
