@@ -24,6 +24,14 @@ def load_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
 
 
+def display_path(path: Path, root: Path) -> str:
+    """How a config file is named in messages: relative to the repository when inside it."""
+    try:
+        return str(path.relative_to(root))
+    except ValueError:
+        return str(path)
+
+
 def from_table(cls: type[T], table: Any, where: str) -> T:
     """cls(**table), rejecting unknown keys and prefixing validation errors with `where`."""
     if not isinstance(table, dict):

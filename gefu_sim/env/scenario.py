@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gefu_sim.config import ConfigError, from_table, load_toml, require
+from gefu_sim.config import ConfigError, display_path, from_table, load_toml, require
 from gefu_sim.render.camera import CameraConfig
 from gefu_sim.render.lighting import LightingConfig
 from gefu_sim.sensors.aps import APSConfig
@@ -185,9 +185,4 @@ def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
         path = SCENARIO_DIR / f"{text}.toml"
         if not path.exists():
             raise ConfigError(f"unknown scenario {text!r}; choose one of {', '.join(scenario_names())} or pass a .toml path")
-    try:
-        shown = str(path.relative_to(SCENARIO_DIR.parent))
-    except ValueError:
-        shown = str(path)
-    scenario = parse_scenario(load_toml(path), shown)
-    return scenario
+    return parse_scenario(load_toml(path), display_path(path, SCENARIO_DIR.parent))

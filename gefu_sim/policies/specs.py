@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from gefu_sim.config import ConfigError, from_table, load_toml, require
+from gefu_sim.config import ConfigError, display_path, from_table, load_toml, require
 
 POLICY_DIR = Path(__file__).resolve().parents[2] / "policies"
 TYPES = ("gefu", "expert", "straight", "sb3")
@@ -52,10 +52,7 @@ def load_policy_spec(name_or_path: str | Path) -> PolicySpec:
     path = Path(text) if text.endswith(".toml") else POLICY_DIR / f"{text}.toml"
     if not path.exists():
         raise ConfigError(f"unknown policy {text!r}; choose one of {', '.join(policy_names())} or pass a .toml path")
-    try:
-        shown = str(path.relative_to(POLICY_DIR.parent))
-    except ValueError:
-        shown = str(path)
+    shown = display_path(path, POLICY_DIR.parent)
     table = load_toml(path)
     table.setdefault("name", path.stem)
     return from_table(PolicySpec, {**table, "source": shown}, shown)
