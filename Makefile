@@ -5,7 +5,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: evaluate demo test bench clean-venv
+.PHONY: evaluate reproduce demo test bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -17,6 +17,10 @@ $(STAMP): pyproject.toml
 # cache and trains the quick-profile checkpoint (all cached under data/ and checkpoints/).
 evaluate: $(STAMP)
 	$(BIN)/gefu-sim evaluate --policy dbl
+
+# The whole study with the quick profile (about 2 h on 2 CPU cores); writes results/README.md.
+reproduce: $(STAMP)
+	$(BIN)/gefu-sim reproduce --profile quick
 
 demo: $(STAMP)
 	$(BIN)/gefu-sim demo

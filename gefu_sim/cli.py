@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from gefu_sim import __version__
+from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.errors import UserError
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -121,7 +122,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         summary = build_cache(args.sources, args.out, cfg, crop_px=args.crop, rotate180=args.rotate180)
         print(json.dumps(summary) if args.json else
               f"wrote {summary['out']}: {summary['samples']} samples from {summary['recordings']} recording(s) "
-              f"(train {summary['train']}, test {summary['test']}, dropped by balancing {summary['dropped']}), "
+              f"(train {summary['train']}, test {summary['test']}, dropped {summary['dropped']}, "
+              f"too slow to score {summary['test_slow']}), "
               f"{summary['events']:,} events")
     elif args.action == "info":
         d = inspect.info(args.path)
@@ -379,7 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", default="day,dusk,night,tunnel,glare,fog,stop_and_go,fast")
     p.add_argument("--episodes", type=int, default=2, help="per scenario, seeds S, S+1, ...")
     p.add_argument("--seconds", type=float, default=15.0, help="episode length (default 15 s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=EVALUATION_SEED,
+                   help=f"first episode's seed (default {EVALUATION_SEED}: recordings use 0, 1, … so these roads are unseen)")
     p.add_argument("--envs", type=int, default=2, help="vectorised environments (processes)")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
     p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing checkpoint")

@@ -14,6 +14,11 @@ import numpy as np
 
 DEFAULT_STEERING_RATIO = 16.0
 
+# Seeds: training recordings use RECORDING_SEED, RECORDING_SEED + 1, …; closed-loop episodes
+# start at EVALUATION_SEED, so they drive roads, traffic and sensor noise no model has seen.
+RECORDING_SEED = 0
+EVALUATION_SEED = 100
+
 
 def wheel_deg_from_highway_rad(steering_rad, ratio: float = DEFAULT_STEERING_RATIO):
     """highway-env road-wheel angle (rad, + = right) → steering-wheel angle (deg, + = left)."""

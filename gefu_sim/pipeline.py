@@ -10,9 +10,11 @@ import hashlib
 import json
 from pathlib import Path
 
+from gefu_sim.conventions import RECORDING_SEED
 from gefu_sim.data.cache import Cache, build_cache, fingerprint
 from gefu_sim.data.collect import record_scenario
 from gefu_sim.data.protocol import ProtocolConfig
+from gefu_sim.data.reader import DataError
 from gefu_sim.errors import UserError
 from gefu_sim.policies.specs import PolicySpec
 
@@ -36,17 +38,32 @@ def build_commands(spec: PolicySpec, profile: str) -> str:
     return " && ".join(steps + [f"gefu-sim train --policy {spec.name} --data {data} --profile {profile}"])
 
 
+def _recording_paths(profile: str) -> list[Path]:
+    rec_dir, _ = sim_dirs(profile)
+    return [rec_dir / f"{name}_s{RECORDING_SEED}.hdf5" for name in TRAIN_SCENARIOS]
+
+
+def sim_cache_is_current(profile: str) -> bool:
+    """True when every recording exists and the cache was built from them with today's protocol."""
+    _, cache = sim_dirs(profile)
+    paths = _recording_paths(profile)
+    if not (cache.exists() and all(p.exists() for p in paths)):
+        return False
+    try:
+        return Cache(cache).fingerprint == fingerprint(paths, ProtocolConfig(), 200)
+    except DataError:  # an unreadable or older-protocol cache is rebuilt
+        return False
+
+
 def sim_cache(profile: str, progress: bool = True) -> Path:
-    rec_dir, cache = sim_dirs(profile)
-    paths = []
-    for name in TRAIN_SCENARIOS:
-        path = rec_dir / f"{name}_s0.hdf5"
+    """Record the missing scenarios, then (re)build the cache unless it is current."""
+    _, cache = sim_dirs(profile)
+    paths = _recording_paths(profile)
+    for name, path in zip(TRAIN_SCENARIOS, paths):
         if not path.exists():
-            record_scenario(name, DATA_MINUTES[profile] * 60.0, path, seed=0, progress=progress)
-        paths.append(path)
-    cfg = ProtocolConfig()
-    if not (cache.exists() and Cache(cache).fingerprint == fingerprint(paths, cfg, 200)):
-        build_cache(paths, cache, cfg, progress=progress)
+            record_scenario(name, DATA_MINUTES[profile] * 60.0, path, seed=RECORDING_SEED, progress=progress)
+    if not sim_cache_is_current(profile):
+        build_cache(paths, cache, ProtocolConfig(), progress=progress)
     return cache
 
 

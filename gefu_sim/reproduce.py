@@ -20,20 +20,54 @@ from pathlib import Path
 import numpy as np
 
 from gefu_sim.data.cache import Cache
+from gefu_sim.data.protocol import SLOW, TEST
+from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, evaluate_closed_loop
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
-from gefu_sim.pipeline import REPO_ROOT, closed_loop_fingerprint, policy_fingerprint, sim_cache
+from gefu_sim.pipeline import REPO_ROOT, closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
 from gefu_sim.policies.base import make_policy
 from gefu_sim.policies.specs import load_policy_spec
 
 GEFU_POLICIES = ("aps", "dvs", "cmb", "dbl", "maqueda", "pilotnet")
 OTHER_POLICIES = ("expert", "straight", "sb3_ppo_state", "sb3_ppo_dvs")
-EPISODES, SECONDS, SEED = 2, 15.0, 0
+EPISODES, SECONDS, SEED = 2, 15.0, EVALUATION_SEED
 
 
 def _log(msg: str) -> None:
     print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+class StageClock:
+    """Wall time of every stage that did work, kept in results/timings.json across runs, so
+    a rerun that finds most stages current still reports what the whole study cost."""
+
+    def __init__(self, path: Path, profile_name: str) -> None:
+        self.path = path
+        old = json.loads(path.read_text()) if path.exists() else {}
+        self.stages: dict[str, float] = old.get("stages", {}) if old.get("profile") == profile_name else {}
+        self.profile_name = profile_name
+
+    def record(self, stage: str, seconds: float) -> None:
+        self.stages[stage] = round(seconds, 1)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.partial")
+        tmp.write_text(json.dumps({"profile": self.profile_name, "machine": machine_line(), "stages": self.stages},
+                                  indent=1))
+        os.replace(tmp, self.path)
+
+    def run(self, stage: str, fn, *args, **kwargs):
+        t0 = time.perf_counter()
+        out = fn(*args, **kwargs)
+        self.record(stage, time.perf_counter() - t0)
+        return out
+
+    def total_s(self, prefix: str = "") -> float:
+        return sum(v for k, v in self.stages.items() if k.startswith(prefix))
+
+
+def machine_line() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def _checkpoint_current(path: Path, cache: Cache, profile) -> bool:
@@ -43,7 +77,7 @@ def _checkpoint_current(path: Path, cache: Cache, profile) -> bool:
     return meta.get("data_fingerprint") == cache.fingerprint and meta.get("profile") == profile.to_dict()
 
 
-def train_stage(profile_name: str, cache_path: Path) -> None:
+def train_stage(profile_name: str, cache_path: Path, clock: StageClock) -> None:
     from gefu_sim.models.train import train_policy
     from gefu_sim.policies.sb3_train import train_baseline
 
@@ -55,7 +89,7 @@ def train_stage(profile_name: str, cache_path: Path) -> None:
             _log(f"train {name}: up to date ({path.name})")
             continue
         _log(f"train {name} ({profile_name})")
-        train_policy(spec, cache_path, profile, path)
+        clock.run(f"train {name}", train_policy, spec, cache_path, profile, path)
     for name in ("sb3_ppo_state", "sb3_ppo_dvs"):
         spec = load_policy_spec(name)
         path = spec.checkpoint_path()
@@ -63,10 +97,10 @@ def train_stage(profile_name: str, cache_path: Path) -> None:
             _log(f"baseline {name}: up to date")
             continue
         _log(f"baseline {name}")
-        train_baseline(spec.obs, path, curve_dir=REPO_ROOT / "results" / "closed_loop")
+        clock.run(f"train {name}", train_baseline, spec.obs, path, curve_dir=REPO_ROOT / "results" / "closed_loop")
 
 
-def open_loop_stage(profile_name: str, cache_path: Path) -> Path:
+def open_loop_stage(profile_name: str, cache_path: Path, clock: StageClock) -> Path:
     from gefu_sim.evaluation.open_loop import evaluate_offline
 
     out = REPO_ROOT / "results" / "open_loop" / cache_path.stem
@@ -76,13 +110,13 @@ def open_loop_stage(profile_name: str, cache_path: Path) -> Path:
         _log("open loop: up to date")
         return out
     _log("open loop: " + ", ".join(GEFU_POLICIES))
-    evaluate_offline([load_policy_spec(n) for n in GEFU_POLICIES], cache_path, REPO_ROOT / "results" / "open_loop",
-                     profile=profile_name)
+    clock.run("open loop", evaluate_offline, [load_policy_spec(n) for n in GEFU_POLICIES], cache_path,
+              REPO_ROOT / "results" / "open_loop", profile=profile_name)
     stamp_path.write_text(json.dumps(stamp))
     return out
 
 
-def closed_loop_stage(profile_name: str) -> dict[str, dict]:
+def closed_loop_stage(profile_name: str, clock: StageClock) -> dict[str, dict]:
     out_dir = REPO_ROOT / "results" / "closed_loop"
     results = {}
     for name in GEFU_POLICIES + OTHER_POLICIES:
@@ -93,8 +127,8 @@ def closed_loop_stage(profile_name: str) -> dict[str, dict]:
             _log(f"closed loop {name}: up to date")
         else:
             _log(f"closed loop {name}")
-            evaluate_closed_loop(make_policy(spec, profile_name), DEFAULT_SCENARIOS, EPISODES, SEED, SECONDS,
-                                 out_dir=out_dir, fingerprint=fp)
+            clock.run(f"closed loop {name}", evaluate_closed_loop, make_policy(spec, profile_name), DEFAULT_SCENARIOS,
+                      EPISODES, SEED, SECONDS, out_dir=out_dir, fingerprint=fp)
         results[name] = json.loads(path.read_text())
     return results
 
@@ -146,14 +180,24 @@ def _both(results, a, b, scenario) -> str:
             f"{_versus(results, a, b, scenario, 'mean_abs_offset_m', higher_better=False)}")
 
 
+def _slow_share(cache: Cache, condition: str) -> float:
+    """Percent of a condition's test samples left out of the scores as too slow."""
+    cond = cache.conditions.index(condition) if condition in cache.conditions else -1
+    test = (cache.condition == cond) & np.isin(cache.split, (TEST, SLOW))
+    return 100.0 * float(np.mean(cache.split[test] == SLOW)) if test.any() else float("nan")
+
+
 def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
-                 command: str) -> Path:
+                 command: str, clock: StageClock) -> Path:
     ol = _open_loop_rows(open_dir)
     cache = Cache(cache_path)
     lines = [f"# gefu-sim reproduce — {profile_name} profile", "",
              f"Command: `{command}`  ", f"Git commit: `{git_commit()}`  ",
-             f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}  ",
-             f"Duration of this run: {seconds_taken / 60:.1f} min (stages found up to date were not redone)", "",
+             f"Machine: {machine_line()}  ",
+             f"Compute time of the study: {clock.total_s() / 60:.0f} min — data {clock.total_s('data') / 60:.0f}, "
+             f"training {clock.total_s('train') / 60:.0f}, open loop {clock.total_s('open loop') / 60:.0f}, closed loop "
+             f"{clock.total_s('closed loop') / 60:.0f} (each stage timed when it ran; `timings.json`). This invocation: "
+             f"{seconds_taken / 60:.1f} min.", "",
              "Every number below was produced by the code in this repository on gefu-sim's own simulated data "
              f"(cache `{cache_path.name}`, {len(cache)} samples of {cache.protocol.window_ms:g} ms from "
              f"{len(cache.sources)} one-minute recordings, one per condition). The paper's numbers are from real DDD17 "
@@ -172,7 +216,7 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
             and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
     if easy:
         lines.append(f"- Caveat first: in {', '.join(easy)} even the straight (zero-steering) policy keeps 100 % autonomy "
-                     f"over these {SECONDS:g} s episodes (those roads start nearly straight), so there autonomy cannot "
+                     f"over these {SECONDS:g} s episodes (those roads' first stretch is nearly straight), so there autonomy cannot "
                      "separate the models; the mean offset still can.")
     for sc in ("night", "glare", "tunnel"):
         lines.append(f"- **Fusion vs APS, {sc}**: " + " — ".join(f"{_both(results, f, 'aps', sc)}" for f in ("cmb", "dbl"))
@@ -211,9 +255,13 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
               "and the renderer's scenes are simpler than real roads (box scenery, no weather texture).",
               "- The closed loop measures what the paper cannot: errors compound, and a model whose open-loop error is "
               "dominated by the expert's noisy corrections may still drive, or fail, differently.",
-              "- Labels during full stops (stop_and_go) are an artefact of the expert: its feedback gains are floored at "
-              "3 m/s, so at a standstill it commands near-saturated corrections for small offsets that the car cannot act "
-              "on; open-loop errors in that condition are dominated by these samples.", "",
+              f"- As in Maqueda et al.'s code, training keeps samples at ≥ {cache.protocol.train_min_speed_kmh:g} km/h "
+              f"and the scores count test samples at ≥ {cache.protocol.test_min_speed_kmh:g} km/h; here that leaves out "
+              f"{_slow_share(cache, 'stop_and_go'):.0f} % of stop_and_go's test samples (the stops) and at most "
+              f"{max(_slow_share(cache, c) for c in cache.conditions if c != 'stop_and_go'):.0f} % of any other "
+              "condition's. In the closed loop every step counts, stops included.",
+              f"- Closed-loop episodes use seeds from {SEED} on: roads, traffic and noise that the recordings "
+              "(seed 0) never showed the models.", "",
               "## Index", "",
               f"- Open-loop tables and figures: `results/open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, "
               "predictions_*.csv, fig2_sequence.png, fig3_wrong_direction.png)",
@@ -232,12 +280,17 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
     from gefu_sim.evaluation.compare import compare
 
     t0 = time.perf_counter()
-    _log(f"data ({profile_name})")
-    cache_path = sim_cache(profile_name)
-    train_stage(profile_name, cache_path)
-    open_dir = open_loop_stage(profile_name, cache_path)
-    results = closed_loop_stage(profile_name)
+    clock = StageClock(REPO_ROOT / "results" / "timings.json", profile_name)
+    if sim_cache_is_current(profile_name):
+        _log(f"data ({profile_name}): up to date")
+        cache_path = sim_cache(profile_name)
+    else:
+        _log(f"data ({profile_name}): record and build the cache")
+        cache_path = clock.run("data", sim_cache, profile_name)
+    train_stage(profile_name, cache_path, clock)
+    open_dir = open_loop_stage(profile_name, cache_path, clock)
+    results = closed_loop_stage(profile_name, clock)
     compare(list(GEFU_POLICIES + OTHER_POLICIES), REPO_ROOT / "results" / "closed_loop")
-    path = write_report(profile_name, cache_path, open_dir, results, time.perf_counter() - t0, command)
+    path = write_report(profile_name, cache_path, open_dir, results, time.perf_counter() - t0, command, clock)
     _log(f"wrote {path}")
     return path

@@ -11,7 +11,7 @@ import torch
 
 from gefu_sim.data.cache import Cache, build_cache
 from gefu_sim.data.ddd17_format import BLOCK_ROWS, CHUNK_ROWS, DEVICE_WRAP_US, DVS_SHAPE, EXPORT_SIGNALS, HEADER, SIGNALS
-from gefu_sim.data.protocol import DROPPED, TEST, TRAIN, AugmentConfig, LabelScaling, ProtocolConfig, augment, balance, split_codes
+from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN, AugmentConfig, LabelScaling, ProtocolConfig, augment, balance, split_codes
 from gefu_sim.data.reader import DataError, ExportRecording, RawRecording
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.data.writer import RawWriter
@@ -139,6 +139,15 @@ def test_split_and_balancing_proportions():
     np.testing.assert_array_equal(balanced, balance(split, steer, speed, cfg, np.random.default_rng(1)))
 
 
+def test_speed_thresholds_follow_maqueda():
+    """Training keeps >= 23 km/h, scoring >= 15 km/h; between the two a test sample is scored."""
+    cfg = ProtocolConfig(keep_fraction=1.0)
+    split = np.array([TRAIN, TRAIN, TRAIN, TEST, TEST, TEST], np.uint8)
+    speed = np.array([10.0, 20.0, 30.0, 10.0, 20.0, 30.0])
+    out = balance(split, np.full(6, 20.0), speed, cfg, np.random.default_rng(0))
+    np.testing.assert_array_equal(out, [DROPPED, DROPPED, TRAIN, SLOW, TEST, TEST])
+
+
 def test_label_scaling_clips_at_three_sigma():
     y = np.concatenate([np.random.default_rng(0).normal(2.0, 10.0, 10_000), [500.0]])
     s = LabelScaling.fit(y)
@@ -194,8 +203,8 @@ def _write_export(path, n=40, pad=24):
         h5["timestamp"] = t
         h5.create_dataset("aps_frame", data=rng.integers(0, 256, (n + pad, H, W), dtype=np.uint8))
         h5.create_dataset("dvs_frame", data=rng.integers(-3, 4, (n + pad, H, W)).astype(np.int16))
-        for name in EXPORT_SIGNALS:
-            h5[name] = np.where(np.arange(n + pad) < n, rng.normal(0, 10, n + pad), 0.0)
+        for name in EXPORT_SIGNALS:  # speeds around 50 km/h, the rest zero-mean
+            h5[name] = np.where(np.arange(n + pad) < n, rng.normal(50.0 if name == "vehicle_speed" else 0.0, 10, n + pad), 0.0)
 
 
 def test_export_files_read_and_build(tmp_path):
@@ -275,7 +284,7 @@ def test_collect_build_info_end_to_end(tmp_path):
     r = _run_cli("dataset", "build", str(tmp_path / "sim"), "--window", "50ms", "--out", str(tmp_path / "c.h5"), "--json")
     assert r.returncode == 0, r.stderr[-2000:]
     cinfo = json.loads(_run_cli("dataset", "info", str(tmp_path / "c.h5"), "--json").stdout)
-    assert cinfo["format"] == "cache" and set(cinfo["splits"]) == {"train", "test", "dropped"}
+    assert cinfo["format"] == "cache" and set(cinfo["splits"]) == {"train", "test", "dropped", "test_slow"}
     assert cinfo["conditions"] == ["stop_and_go"]
     r = _run_cli("dataset", "show", str(rec_path), "--at", "2.0", "--out", str(tmp_path / "s.png"))
     assert r.returncode == 0 and (tmp_path / "s.png").stat().st_size > 10_000

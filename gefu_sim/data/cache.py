@@ -8,7 +8,8 @@ Layout (N samples; S×S the crop):
   t_s           float64 (N,)          window end, s since the recording's first event
   recording     int16  (N,)           index into attrs["sources"]
   condition     int16  (N,)           index into attrs["conditions"]
-  split         uint8  (N,)           0 train, 1 test, 2 train sample dropped by balancing
+  split         uint8  (N,)           0 train, 1 test, 2 train sample dropped (balancing/slow),
+                                       3 test sample below the scoring speed
 attrs: gefu_format="cache", protocol, crop, sources, conditions, event_scaling and
 label_scaling (JSON, fitted on the kept training samples), fingerprint.
 
@@ -27,7 +28,7 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from gefu_sim.data.protocol import DROPPED, TEST, TRAIN, LabelScaling, ProtocolConfig, balance, split_codes
+from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN, LabelScaling, ProtocolConfig, balance, split_codes
 from gefu_sim.data.reader import DataError, ExportRecording, RawRecording, detect_format, open_h5
 from gefu_sim.sensors.inputs import EventScaling, EventStatsAccumulator, crop
 
@@ -126,7 +127,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
             if samples.n == 0:
                 raise DataError("the sources produced no samples (are the recordings shorter than one window?)")
             if not train_labels:
-                raise DataError("no training samples: recordings shorter than the split's train_s, or all dropped")
+                raise DataError("no training samples: recordings shorter than the split's train_s, or all dropped by balancing or the training speed threshold")
             h5.attrs["gefu_format"] = "cache"
             h5.attrs["protocol"] = cfg.to_json()
             h5.attrs["crop"] = crop_px
@@ -138,7 +139,8 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
             split = h5["split"][:]
             summary = {"out": str(out), "samples": int(samples.n), "events": int(n_events),
                        "train": int(np.sum(split == TRAIN)), "test": int(np.sum(split == TEST)),
-                       "dropped": int(np.sum(split == DROPPED)), "recordings": len(paths)}
+                       "dropped": int(np.sum(split == DROPPED)), "test_slow": int(np.sum(split == SLOW)),
+                       "recordings": len(paths)}
         os.replace(tmp, out)
         return summary
     finally:
@@ -250,7 +252,11 @@ class Cache:
             if detect_format(h5) != "cache":
                 raise DataError(f"{self.path}: not a gefu-sim cache; build one with `gefu-sim dataset build`")
             a = h5.attrs
-            self.protocol = ProtocolConfig(**json.loads(a["protocol"]))
+            try:
+                self.protocol = ProtocolConfig(**json.loads(a["protocol"]))
+            except TypeError:  # written by an earlier protocol version (other fields)
+                raise DataError(f"{self.path}: cache from an older gefu-sim protocol; rebuild it with "
+                                "`gefu-sim dataset build`") from None
             self.crop = int(a["crop"])
             self.sources = json.loads(a["sources"])
             self.conditions = json.loads(a["conditions"])

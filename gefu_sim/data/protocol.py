@@ -12,8 +12,10 @@ import numpy as np
 
 from gefu_sim.config import require
 
-TRAIN, TEST, DROPPED = 0, 1, 2  # split codes; DROPPED = a training sample removed by balancing
-SPLIT_NAMES = {TRAIN: "train", TEST: "test", DROPPED: "dropped"}
+# Split codes. DROPPED: a training sample removed by balancing or as too slow; SLOW: a test
+# sample below the evaluation speed, excluded from the scores (kept in the cache, marked).
+TRAIN, TEST, DROPPED, SLOW = 0, 1, 2, 3
+SPLIT_NAMES = {TRAIN: "train", TEST: "test", DROPPED: "dropped", SLOW: "test_slow"}
 
 
 @dataclass(frozen=True)
@@ -21,15 +23,18 @@ class ProtocolConfig:
     """window_ms: event integration window (the paper studies 10/25/50/100/200 ms).
     lookahead_ms: label taken this long after the window's end (Maqueda's code: 6 frames).
     Split: each recording is cut into sequence_s sequences, the first train_s of each to
-    training, the rest to test. Balancing (training only): samples with |steering| <
-    small_steer_deg or speed < min_speed_kmh are kept with probability keep_fraction."""
+    training, the rest to test. Speed (Maqueda et al.'s code, utils.py): training keeps
+    speed >= train_min_speed_kmh, scoring keeps speed >= test_min_speed_kmh — near a
+    standstill the wheel angle says nothing about the road. Balancing (training only):
+    samples with |steering| < small_steer_deg are kept with probability keep_fraction."""
 
     window_ms: float = 50.0
     lookahead_ms: float = 0.0
     sequence_s: float = 60.0
     train_s: float = 40.0
     small_steer_deg: float = 5.0
-    min_speed_kmh: float = 20.0
+    train_min_speed_kmh: float = 23.0
+    test_min_speed_kmh: float = 15.0
     keep_fraction: float = 0.3
     seed: int = 0
 
@@ -38,8 +43,9 @@ class ProtocolConfig:
         require(0 <= self.lookahead_ms <= 5000, "lookahead_ms", self.lookahead_ms, "in [0, 5000] ms")
         require(0 < self.train_s < self.sequence_s, "train_s", self.train_s, "in (0, sequence_s)")
         require(0 <= self.keep_fraction <= 1, "keep_fraction", self.keep_fraction, "in [0, 1]")
-        require(self.small_steer_deg >= 0 and self.min_speed_kmh >= 0, "small_steer_deg/min_speed_kmh",
-                (self.small_steer_deg, self.min_speed_kmh), ">= 0")
+        require(self.small_steer_deg >= 0, "small_steer_deg", self.small_steer_deg, ">= 0")
+        require(self.train_min_speed_kmh >= 0 and self.test_min_speed_kmh >= 0, "train/test_min_speed_kmh",
+                (self.train_min_speed_kmh, self.test_min_speed_kmh), ">= 0 km/h")
 
     @property
     def window_us(self) -> int:
@@ -56,12 +62,14 @@ def split_codes(t_rel_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
 
 def balance(split: np.ndarray, steering_deg: np.ndarray, speed_kmh: np.ndarray, cfg: ProtocolConfig,
             rng: np.random.Generator) -> np.ndarray:
-    """Mark ~(1 − keep_fraction) of the small-steering or slow training samples DROPPED.
-    The test split is never touched. Returns a new array."""
+    """Training: slow samples and ~(1 − keep_fraction) of the small-steering ones become
+    DROPPED. Test: slow samples become SLOW; the others are never touched. Returns a new array."""
     out = split.copy()
-    easy = (split == TRAIN) & ((np.abs(steering_deg) < cfg.small_steer_deg) | (speed_kmh < cfg.min_speed_kmh))
-    drop = easy & (rng.random(split.shape) >= cfg.keep_fraction)
+    train = split == TRAIN
+    easy = train & (np.abs(steering_deg) < cfg.small_steer_deg)
+    drop = (easy & (rng.random(split.shape) >= cfg.keep_fraction)) | (train & (speed_kmh < cfg.train_min_speed_kmh))
     out[drop] = DROPPED
+    out[(split == TEST) & (speed_kmh < cfg.test_min_speed_kmh)] = SLOW
     return out
 
 

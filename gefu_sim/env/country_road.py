@@ -39,7 +39,7 @@ def country_road_network(
         right = np.array([-math.sin(psi), math.cos(psi)])
         fwd = np.array([math.cos(psi), math.sin(psi)])
         if first or rng.random() < 0.4:  # the route starts straight so the first frames are calm
-            seg_len = 150.0 if first else rng.uniform(60.0, 300.0)
+            seg_len = 80.0 if first else rng.uniform(60.0, 300.0)
             first = False
             for i, r in enumerate(offsets):
                 net.add_lane(f"n{k}", f"n{k + 1}", StraightLane(pos + r * right, pos + seg_len * fwd + r * right,

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.env.driving import STEERING_RANGE_RAD
 from gefu_sim.env.registration import make_env
 from gefu_sim.env.scenario import load_scenario
@@ -104,7 +105,7 @@ def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, second
     return results
 
 
-def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 2, seed: int = 0,
+def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 2, seed: int = EVALUATION_SEED,
                          seconds: float | None = 15.0, n_envs: int = 2, out_dir: Path | None = Path("results/closed_loop"),
                          videos: bool = True, progress: bool = True, fingerprint: str | None = None) -> dict:
     scenarios = list(scenarios)
