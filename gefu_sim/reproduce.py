@@ -29,6 +29,7 @@ from gefu_sim.pipeline import REPO_ROOT, closed_loop_fingerprint, policy_fingerp
 from gefu_sim.policies.base import make_policy
 from gefu_sim.policies.specs import load_policy_spec
 
+RESULTS = REPO_ROOT / "results"
 GEFU_POLICIES = ("aps", "dvs", "cmb", "dbl", "maqueda", "pilotnet")
 OTHER_POLICIES = ("expert", "straight", "sb3_ppo_state", "sb3_ppo_dvs")
 EPISODES, SECONDS, SEED = 2, 15.0, EVALUATION_SEED
@@ -97,13 +98,13 @@ def train_stage(profile_name: str, cache_path: Path, clock: StageClock) -> None:
             _log(f"baseline {name}: up to date")
             continue
         _log(f"baseline {name}")
-        clock.run(f"train {name}", train_baseline, spec.obs, path, curve_dir=REPO_ROOT / "results" / "closed_loop")
+        clock.run(f"train {name}", train_baseline, spec.obs, path, curve_dir=RESULTS / "closed_loop")
 
 
 def open_loop_stage(profile_name: str, cache_path: Path, clock: StageClock) -> Path:
     from gefu_sim.evaluation.open_loop import evaluate_offline
 
-    out = REPO_ROOT / "results" / "open_loop" / cache_path.stem
+    out = RESULTS / "open_loop" / cache_path.stem
     stamp = {n: policy_fingerprint(load_policy_spec(n), profile_name) for n in GEFU_POLICIES}
     stamp_path = out / "stamp.json"
     if stamp_path.exists() and json.loads(stamp_path.read_text()) == stamp:
@@ -111,13 +112,13 @@ def open_loop_stage(profile_name: str, cache_path: Path, clock: StageClock) -> P
         return out
     _log("open loop: " + ", ".join(GEFU_POLICIES))
     clock.run("open loop", evaluate_offline, [load_policy_spec(n) for n in GEFU_POLICIES], cache_path,
-              REPO_ROOT / "results" / "open_loop", profile=profile_name)
+              RESULTS / "open_loop", profile=profile_name)
     stamp_path.write_text(json.dumps(stamp))
     return out
 
 
 def closed_loop_stage(profile_name: str, clock: StageClock) -> dict[str, dict]:
-    out_dir = REPO_ROOT / "results" / "closed_loop"
+    out_dir = RESULTS / "closed_loop"
     results = {}
     for name in GEFU_POLICIES + OTHER_POLICIES:
         spec = load_policy_spec(name)
@@ -188,7 +189,9 @@ def _slow_share(cache: Cache, condition: str) -> float:
 
 
 def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
-                 command: str, clock: StageClock) -> Path:
+                 command: str, clock: StageClock, results_dir: Path = RESULTS) -> Path:
+    """results/README.md from the stages' outputs: open_dir holds metrics.csv and table_ii.md,
+    results_dir/closed_loop/compare.md the comparison; results maps policy → closed-loop json."""
     ol = _open_loop_rows(open_dir)
     cache = Cache(cache_path)
     lines = [f"# gefu-sim reproduce — {profile_name} profile", "",
@@ -209,7 +212,7 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
         lines.append(f"| {p} | " + " | ".join(f"{float(ol[(p, c)]['rmse_deg']):.1f}" if (p, c) in ol else "" for c in cache.conditions) + " |")
     lines += ["", f"![Fig. 2](open_loop/{open_dir.name}/fig2_sequence.png)",
               f"![Fig. 3](open_loop/{open_dir.name}/fig3_wrong_direction.png)", ""]
-    lines += ["## Closed loop", "", (REPO_ROOT / "results" / "closed_loop" / "compare.md").read_text().split("\n", 3)[3],
+    lines += ["## Closed loop", "", (results_dir / "closed_loop" / "compare.md").read_text().split("\n", 3)[3],
               "", "![comparison](closed_loop/compare.png)", ""]
     lines += ["## The paper's questions, answered from these numbers", ""]
     easy = [sc for sc in DEFAULT_SCENARIOS if "straight" in results
@@ -269,7 +272,7 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
               "SB3 training curves `sb3_ppo_*_curve.{csv,png}`",
               "- Rollout videos: `results/closed_loop/videos/<policy>_<scenario>.mp4`",
               "- Benchmarks: `results/bench/*.json`", ""]
-    path = REPO_ROOT / "results" / "README.md"
+    path = results_dir / "README.md"
     tmp = path.with_name(".README.md.partial")
     tmp.write_text("\n".join(lines))
     os.replace(tmp, path)
@@ -280,7 +283,7 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
     from gefu_sim.evaluation.compare import compare
 
     t0 = time.perf_counter()
-    clock = StageClock(REPO_ROOT / "results" / "timings.json", profile_name)
+    clock = StageClock(RESULTS / "timings.json", profile_name)
     if sim_cache_is_current(profile_name):
         _log(f"data ({profile_name}): up to date")
         cache_path = sim_cache(profile_name)
@@ -290,7 +293,7 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
     train_stage(profile_name, cache_path, clock)
     open_dir = open_loop_stage(profile_name, cache_path, clock)
     results = closed_loop_stage(profile_name, clock)
-    compare(list(GEFU_POLICIES + OTHER_POLICIES), REPO_ROOT / "results" / "closed_loop")
+    compare(list(GEFU_POLICIES + OTHER_POLICIES), RESULTS / "closed_loop")
     path = write_report(profile_name, cache_path, open_dir, results, time.perf_counter() - t0, command, clock)
     _log(f"wrote {path}")
     return path

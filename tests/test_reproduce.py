@@ -1,0 +1,78 @@
+"""The study report: its answers must follow from the numbers it is given."""
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from gefu_sim.data.cache import build_cache
+from gefu_sim.data.protocol import ProtocolConfig
+from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS
+from gefu_sim.reproduce import StageClock, write_report
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_data import synthetic_recording  # noqa: E402
+
+RMSE = {"aps": 30.0, "dvs": 25.0, "cmb": 10.0, "dbl": 20.0, "maqueda": 35.0, "pilotnet": 40.0}
+
+
+def _interval(mean):
+    return {"mean": mean, "lo": mean - 0.01, "hi": mean + 0.01}
+
+
+@pytest.fixture()
+def study(tmp_path):
+    """A tiny cache plus stage outputs where closed-loop offset grows with open-loop RMSE."""
+    for k, cond in enumerate(("night", "stop_and_go")):
+        synthetic_recording(tmp_path / f"r{k}.hdf5", seconds=3.0, seed=k, condition=cond)
+    cache = tmp_path / "cache.h5"
+    build_cache([tmp_path / "r0.hdf5", tmp_path / "r1.hdf5"], cache,
+                ProtocolConfig(sequence_s=1.0, train_s=0.7, keep_fraction=1.0), progress=False)
+    open_dir = tmp_path / "open_loop" / "sim_quick"
+    open_dir.mkdir(parents=True)
+    with open(open_dir / "metrics.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, ["policy", "condition", "rmse_deg"])
+        w.writeheader()
+        for p, r in RMSE.items():
+            for j, cond in enumerate(("all", "night", "stop_and_go")):
+                w.writerow({"policy": p, "condition": cond, "rmse_deg": r + j})
+    (open_dir / "table_ii.md").write_text("# Table II\n\n| policy | RMSE |\n")
+    (tmp_path / "closed_loop").mkdir()
+    (tmp_path / "closed_loop" / "compare.md").write_text("# Compare\n\nintro\n\n| policy | autonomy |\n")
+    shift = {"night": 1, "stop_and_go": 2}  # as in the open-loop rows above
+    results = {p: {"intervals": {sc: {"autonomy_pct": _interval(100.0 - r - shift.get(sc, 0)),
+                                      "mean_abs_offset_m": _interval((r + shift.get(sc, 0)) / 100)}
+                                 for sc in DEFAULT_SCENARIOS}} for p, r in RMSE.items()}
+    results["straight"] = {"intervals": {sc: {"autonomy_pct": _interval(100.0 if sc == "fog" else -50.0),
+                                              "mean_abs_offset_m": _interval(2.0)} for sc in DEFAULT_SCENARIOS}}
+    clock = StageClock(tmp_path / "timings.json", "quick")
+    clock.record("data", 120.0)
+    clock.record("train dbl", 600.0)
+    clock.record("closed loop dbl", 300.0)
+    return cache, open_dir, results, clock, tmp_path
+
+
+def test_report_answers_follow_the_numbers(study):
+    cache, open_dir, results, clock, root = study
+    path = write_report("quick", cache, open_dir, results, 42.0, "gefu-sim reproduce --profile quick", clock,
+                        results_dir=root)
+    text = path.read_text()
+    # Offsets rise with RMSE and autonomy falls (two conditions × six models): ρ = +1 and −1.
+    assert "Over 12 (model, condition) pairs" in text
+    assert "mean abs offset is +1.00" in text and "autonomy -1.00" in text
+    assert "CMB ≥ DBL?** Open loop: RMSE 10.00° (CMB) vs 20.00° (DBL) — holds" in text
+    assert "Caveat first: in fog even the straight" in text  # only where it kept 100 %
+    assert "Compute time of the study: 17 min — data 2, training 10, open loop 0, closed loop 5" in text
+    assert "| cmb | 11.0 | 12.0 |" in text  # per-condition open-loop table
+    assert "CMB, DBL, DVS, APS" in text  # our open-loop ranking, best first
+
+
+def test_stage_clock_keeps_earlier_stages_and_resets_on_another_profile(tmp_path):
+    clock = StageClock(tmp_path / "t.json", "quick")
+    clock.run("train aps", sum, [1, 2])
+    assert "train aps" in StageClock(tmp_path / "t.json", "quick").stages
+    assert StageClock(tmp_path / "t.json", "paper").stages == {}
+    assert json.loads((tmp_path / "t.json").read_text())["profile"] == "quick"
+
