@@ -1,0 +1,83 @@
+"""`gefu-sim collect | dataset build|info|show`: recordings and caches."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from gefu_sim.errors import UserError
+from gefu_sim.cli.common import parse_window_ms
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from gefu_sim.data.collect import collect
+
+    if args.minutes <= 0:
+        raise UserError(f"--minutes {args.minutes} must be > 0")
+    try:
+        results = collect([s for s in args.scenario.split(",") if s], args.minutes, Path(args.out), seed=args.seed,
+                          noise_std=args.noise)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    print(f"{'recording':<40} {'s':>6} {'events':>12} {'frames':>7} {'steer min/max (deg)':>20} {'interventions':>13}")
+    for r in results:
+        print(f"{r['path']:<40} {r['seconds']:>6.1f} {r['events']:>12,} {r['frames']:>7} "
+              f"{r['steering_deg_min']:>9.1f} {r['steering_deg_max']:>9.1f} {r['interventions']:>13}")
+    return 0
+
+
+def _cmd_dataset(args: argparse.Namespace) -> int:
+    from gefu_sim.data import inspect
+
+    if args.action == "build":
+        from gefu_sim.data.cache import build_cache
+        from gefu_sim.data.protocol import ProtocolConfig
+
+        try:
+            cfg = ProtocolConfig(window_ms=parse_window_ms(args.window), lookahead_ms=args.lookahead_ms, seed=args.seed)
+        except ValueError as exc:
+            raise UserError(f"dataset build: {exc}") from None
+        summary = build_cache(args.sources, args.out, cfg, crop_px=args.crop, rotate180=args.rotate180)
+        print(json.dumps(summary) if args.json else
+              f"wrote {summary['out']}: {summary['samples']} samples from {summary['recordings']} recording(s) "
+              f"(train {summary['train']}, test {summary['test']}, dropped {summary['dropped']}, "
+              f"too slow to score {summary['test_slow']}), "
+              f"{summary['events']:,} events")
+    elif args.action == "info":
+        d = inspect.info(args.path)
+        print(json.dumps(d) if args.json else inspect.format_info(d))
+    else:
+        print(f"wrote {inspect.show(args.path, args.at, args.out)}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("collect", help="record expert drives (with DART noise) as DDD17-format raw recordings")
+    p.add_argument("--scenario", required=True, help="comma-separated scenario names, e.g. day,night,tunnel")
+    p.add_argument("--minutes", type=float, default=1.0, help="per scenario (rounded up to 6.4 s signal chunks)")
+    p.add_argument("--out", default="data/sim", help="output folder (default data/sim)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", type=float, default=0.15, help="std of the steering perturbation (normalised action)")
+    p.set_defaults(func=_cmd_collect)
+
+    p = sub.add_parser("dataset", help="build, inspect and draw DDD17 recordings, exports and caches")
+    dsub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    b = dsub.add_parser("build", help="recordings (raw or export, files or folders) -> training cache")
+    b.add_argument("sources", nargs="+")
+    b.add_argument("--window", default="50ms", help="event window, e.g. 10ms, 25ms, 50ms, 100ms, 200ms")
+    b.add_argument("--lookahead-ms", type=float, default=0.0, help="label look-ahead (Maqueda et al. use ~300 ms)")
+    b.add_argument("--crop", type=int, default=200, help="centre crop side in pixels")
+    b.add_argument("--rotate180", action="store_true", help="DDD20 Ford Focus recordings (camera upside down)")
+    b.add_argument("--seed", type=int, default=0, help="balancing seed")
+    b.add_argument("--out", required=True)
+    b.add_argument("--json", action="store_true")
+    i = dsub.add_parser("info", help="what a recording, export or cache holds")
+    i.add_argument("path")
+    i.add_argument("--json", action="store_true")
+    s = dsub.add_parser("show", help="draw the APS frame, event frame and signals at a time")
+    s.add_argument("path")
+    s.add_argument("--at", type=float, required=True, help="seconds from the start")
+    s.add_argument("--out", required=True, help="PNG path")
+    for q in (b, i, s):
+        q.set_defaults(func=_cmd_dataset)

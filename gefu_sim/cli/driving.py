@@ -1,0 +1,117 @@
+"""`gefu-sim evaluate | compare | policies | baseline train`: the closed loop."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from gefu_sim.errors import UserError
+from gefu_sim.cli.common import REPO_ROOT, load_spec, scenario_list
+from gefu_sim.conventions import EVALUATION_SEED
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from gefu_sim.evaluation.closed_loop import HEADLINE, evaluate_closed_loop, format_table
+    from gefu_sim.pipeline import closed_loop_fingerprint, ensure_checkpoint, policy_fingerprint
+    from gefu_sim.policies.base import make_policy
+
+    spec = load_spec(args.policy)
+    scenarios = scenario_list(args.scenarios)
+    if args.episodes < 1 or (args.seconds is not None and args.seconds <= 0):
+        raise UserError("--episodes must be >= 1 and --seconds > 0")
+    ensure_checkpoint(spec, args.profile, build=not args.no_build, progress=not args.json)
+    policy = make_policy(spec, args.profile)
+    fp = closed_loop_fingerprint(policy_fingerprint(spec, args.profile), scenarios, args.episodes, args.seconds, args.seed)
+    result = evaluate_closed_loop(policy, scenarios, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
+                                  n_envs=args.envs, out_dir=Path(args.out_dir), videos=not args.no_video,
+                                  progress=not args.json, fingerprint=fp)
+    if args.json:
+        print(json.dumps({"policy": spec.name, "episodes": args.episodes, "seed": args.seed,
+                          "scenarios": result["scenarios"]}, default=float))
+    else:
+        print(format_table(result))
+        print("headline: " + "; ".join(f"{s}: " + ", ".join(f"{k} {m[k]:.2f}" for k in HEADLINE)
+                                       for s, m in result["scenarios"].items()))
+        print(f"wrote {args.out_dir}/{spec.name}.{{csv,json,md}} and videos/{spec.name}_<scenario>.mp4")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from gefu_sim.evaluation.compare import compare
+
+    names = [load_spec(n).name for n in args.policies.split(",") if n]
+    out = compare(names, Path(args.out_dir))
+    print(out["table"])
+    print(f"wrote {out['md']} and {out['png']}")
+    return 0
+
+
+def _cmd_policies(args: argparse.Namespace) -> int:
+    from gefu_sim.policies.specs import load_policy_spec, policy_names
+
+    rows = []
+    for name in policy_names():
+        spec = load_policy_spec(name)
+        trained = "n/a" if not spec.learned else ("yes" if spec.checkpoint_path().exists() else "no")
+        rows.append({"name": name, "type": spec.type, "trained": trained, "description": spec.description})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['name']:<14} {r['type']:<9} trained: {r['trained']:<4} {r['description']}")
+    return 0
+
+
+def _cmd_baseline(args: argparse.Namespace) -> int:
+    from gefu_sim.policies.sb3_train import train_baseline
+    from gefu_sim.policies.specs import PolicySpec
+
+    if args.algo != "ppo":
+        raise UserError(f"--algo {args.algo}: only ppo is implemented")
+    spec = load_spec(f"sb3_{args.algo}_{args.obs}") if (REPO_ROOT / "policies" / f"sb3_{args.algo}_{args.obs}.toml").exists() \
+        else PolicySpec(name=f"sb3_{args.algo}_{args.obs}", type="sb3", description="", obs=args.obs,
+                        checkpoint="checkpoints/{name}.zip")
+    out = Path(args.out) if args.out else spec.checkpoint_path()
+    summary = train_baseline(args.obs, out, scenario=args.scenario, max_timesteps=args.timesteps, seed=args.seed,
+                             curve_dir=REPO_ROOT / "results" / "closed_loop")
+    print(f"wrote {summary['out']} after {summary['timesteps']} steps; keeps the lane on {args.scenario}: "
+          f"{summary['keeps_lane']}; curve in results/closed_loop/{out.stem}_curve.png")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("evaluate", help="closed loop: a policy steers the car through the scenarios")
+    p.add_argument("--policy", required=True, help="a name from `gefu-sim policies` or a .toml path")
+    p.add_argument("--scenarios", default="day,dusk,night,tunnel,glare,fog,stop_and_go,fast")
+    p.add_argument("--episodes", type=int, default=2, help="per scenario, seeds S, S+1, ...")
+    p.add_argument("--seconds", type=float, default=15.0, help="episode length (default 15 s)")
+    p.add_argument("--seed", type=int, default=EVALUATION_SEED,
+                   help=f"first episode's seed (default {EVALUATION_SEED}: recordings use 0, 1, … so these roads are unseen)")
+    p.add_argument("--envs", type=int, default=2, help="vectorised environments (processes)")
+    p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
+    p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing checkpoint")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "closed_loop"))
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("compare", help="side-by-side closed-loop table and plots of evaluated policies")
+    p.add_argument("--policies", default="aps,dvs,cmb,dbl,expert,sb3_ppo_state,straight")
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "closed_loop"))
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("policies", help="list the policy specs in policies/ and whether each is trained")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_policies)
+
+    p = sub.add_parser("baseline", help="train the stable-baselines3 baseline")
+    bsub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    b = bsub.add_parser("train", help="PPO on privileged state or on the APS/DVS image")
+    b.add_argument("--algo", default="ppo")
+    b.add_argument("--obs", choices=["state", "aps", "dvs"], default="state")
+    b.add_argument("--scenario", default="day")
+    b.add_argument("--timesteps", type=int, default=None, help="budget (default 200k for state, 20k for images)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--out", default=None)
+    b.set_defaults(func=_cmd_baseline)

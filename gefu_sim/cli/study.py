@@ -1,0 +1,40 @@
+"""`gefu-sim reproduce | bench`: the whole study and the benchmarks."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gefu_sim.cli.common import REPO_ROOT
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from gefu_sim.reproduce import reproduce
+
+    path = reproduce(args.profile, command=f"gefu-sim reproduce --profile {args.profile}")
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from gefu_sim.bench import closed_loop, data, env, models, sensors
+
+    suites = {"sensors": sensors.run, "env": env.run, "data": data.run, "models": models.run,
+              "closed_loop": closed_loop.run}
+    names = list(suites) if args.suite == "all" else [args.suite]
+    for name in names:
+        print(f"== bench {name}")
+        suites[name](Path(args.out_dir), repeats=args.repeats)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("reproduce", help="the whole study: data, training, open and closed loop, results/README.md")
+    p.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
+    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data", "models", "closed_loop"])
+    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "bench"))
+    p.add_argument("--repeats", type=int, default=5)
+    p.set_defaults(func=_cmd_bench)
