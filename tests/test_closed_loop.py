@@ -140,7 +140,7 @@ if __name__ == "__main__":
 def test_rank_correlation_matches_scipy():
     from scipy.stats import spearmanr
 
-    from gefu_sim.reproduce import spearman
+    from gefu_sim.report import spearman
 
     rng = np.random.default_rng(0)
     a = rng.integers(0, 5, 40).astype(float)  # with ties

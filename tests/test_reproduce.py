@@ -10,7 +10,8 @@ import pytest
 from gefu_sim.data.cache import build_cache
 from gefu_sim.data.protocol import ProtocolConfig
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS
-from gefu_sim.reproduce import StageClock, write_report
+from gefu_sim.report import write_report
+from gefu_sim.reproduce import StageClock
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_data import synthetic_recording  # noqa: E402
@@ -33,11 +34,11 @@ def study(tmp_path):
     open_dir = tmp_path / "open_loop" / "sim_quick"
     open_dir.mkdir(parents=True)
     with open(open_dir / "metrics.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, ["policy", "condition", "rmse_deg"])
+        w = csv.DictWriter(fh, ["policy", "condition", "rmse_deg", "eva"])
         w.writeheader()
         for p, r in RMSE.items():
             for j, cond in enumerate(("all", "night", "stop_and_go")):
-                w.writerow({"policy": p, "condition": cond, "rmse_deg": r + j})
+                w.writerow({"policy": p, "condition": cond, "rmse_deg": r + j, "eva": 1 - (r + j) / 100})
     (open_dir / "table_ii.md").write_text("# Table II\n\n| policy | RMSE |\n")
     (tmp_path / "closed_loop").mkdir()
     (tmp_path / "closed_loop" / "compare.md").write_text("# Compare\n\nintro\n\n| policy | autonomy |\n")
@@ -56,15 +57,21 @@ def study(tmp_path):
 
 def test_report_answers_follow_the_numbers(study):
     cache, open_dir, results, clock, root = study
-    path = write_report("quick", cache, open_dir, results, 42.0, "gefu-sim reproduce --profile quick", clock,
-                        results_dir=root)
+    path = write_report("quick", cache, open_dir, results, 42.0, "gefu-sim reproduce --profile quick", clock.stages,
+                        "test machine", root)
     text = path.read_text()
     # Offsets rise with RMSE and autonomy falls (two conditions × six models): ρ = +1 and −1.
     assert "Over 12 (model, condition) pairs" in text
+    assert "Open loop, CMB has the lowest RMSE (10.0°, EVA 0.90)" in text
+    assert "Closed loop, CMB drives best (autonomy 90 %" in text  # mean over the eight conditions
     assert "mean abs offset is +1.00" in text and "autonomy -1.00" in text
-    assert "CMB ≥ DBL?** Open loop: RMSE 10.00° (CMB) vs 20.00° (DBL) — holds" in text
-    assert "Caveat first: in fog even the straight" in text  # only where it kept 100 %
+    assert "CMB ≥ DBL hold?** Open loop: RMSE 10.00° (CMB) vs 20.00° (DBL) — holds" in text
+    assert "Caveat: in fog even the zero-steering" in text  # only where it kept 100 %
+    assert "| night | CMB vs APS | 89.00 vs 69.00 — better | 0.11 vs 0.31 — better | 11.0 vs 31.0 — lower |" in text
+    assert "Over these 8 comparisons fusion keeps the car closer to the lane centre in 8," in text
+    assert "on 0.1 minutes of simulated" in text  # two 3 s recordings
     assert "Compute time of the study: 17 min — data 2, training 10, open loop 0, closed loop 5" in text
+    assert text.index("## Summary") < text.index("## Setup") < text.index("## Open loop") < text.index("## Reproduction")
     assert "| cmb | 11.0 | 12.0 |" in text  # per-condition open-loop table
     assert "CMB, DBL, DVS, APS" in text  # our open-loop ranking, best first
 

@@ -1,0 +1,290 @@
+"""results/README.md: the study written up as a short paper, every sentence built from the
+stage outputs (open-loop metrics.csv/table_ii.md, closed-loop json, compare.md, timings).
+
+Section order: summary → setup → open loop → closed loop → the paper's questions →
+differences from the paper → reproduction (command, commit, machine, compute time) → index.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import numpy as np
+
+from gefu_sim.data.cache import Cache
+from gefu_sim.data.protocol import SLOW, TEST
+from gefu_sim.env.scenario import load_scenario
+from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, INTERVENTION_OFFSET_M
+from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
+from gefu_sim.models.checkpoint import git_commit
+from gefu_sim.models.profiles import get_profile
+from gefu_sim.reproduce import EPISODES, GEFU_POLICIES, SECONDS, SEED
+
+PAPER_BEST = "CMB"  # GEFU's Table II on DDD17: CMB, DVS, DBL, APS by RMSE
+PAPER_ORDER = "CMB, DVS, DBL, APS"
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman rank correlation (average ranks for ties)."""
+    def ranks(x):
+        order = np.argsort(x, kind="stable")
+        r = np.empty(len(x))
+        r[order] = np.arange(len(x))
+        for v in np.unique(x):
+            r[x == v] = r[x == v].mean()
+        return r
+    ra, rb = ranks(np.asarray(a, float)), ranks(np.asarray(b, float))
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")  # undefined without variation
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _rho(value: float) -> str:
+    return "undefined (one side does not vary)" if not np.isfinite(value) else f"{value:+.2f}"
+
+
+def _open_loop_rows(out: Path) -> dict[tuple[str, str], dict]:
+    with open(out / "metrics.csv") as fh:
+        return {(r["policy"], r["condition"]): r for r in csv.DictReader(fh)}
+
+
+def _cl(results, policy, scenario, key):
+    return results[policy]["intervals"][scenario][key]
+
+
+def _cl_mean(results, policy, key) -> float:
+    """A closed-loop metric averaged over the conditions."""
+    return float(np.mean([_cl(results, policy, s, key)["mean"] for s in DEFAULT_SCENARIOS]))
+
+
+def _verdict(ma: dict, mb: dict, higher_better: bool) -> str:
+    """'better' / 'worse' when the 95 % intervals are apart, 'overlap' or 'equal' otherwise."""
+    if ma["mean"] == mb["mean"]:
+        return "equal"
+    apart = np.isfinite(ma["lo"]) and np.isfinite(mb["lo"]) and (ma["lo"] > mb["hi"] or mb["lo"] > ma["hi"])
+    if not apart:
+        return "overlap"
+    return "better" if (ma["mean"] > mb["mean"]) == higher_better else "worse"
+
+
+def _minutes(cache: Cache) -> float:
+    """Recorded driving behind the cache, in minutes (each recording's span plus one window)."""
+    spans = [np.ptp(cache.t_s[cache.recording == r]) for r in np.unique(cache.recording)]
+    return (float(np.sum(spans)) + len(spans) * cache.protocol.window_ms / 1000) / 60
+
+
+def _slow_share(cache: Cache, condition: str) -> float:
+    """Percent of a condition's test samples left out of the scores as too slow."""
+    cond = cache.conditions.index(condition) if condition in cache.conditions else -1
+    test = (cache.condition == cond) & np.isin(cache.split, (TEST, SLOW))
+    return 100.0 * float(np.mean(cache.split[test] == SLOW)) if test.any() else float("nan")
+
+
+def _rank_pairs(ol, results):
+    """(open-loop RMSE, closed-loop mean abs offset, autonomy) per (GEFU model, condition)."""
+    xs, ys, zs = [], [], []
+    for p in GEFU_POLICIES:
+        for sc in DEFAULT_SCENARIOS:
+            if (p, sc) in ol and p in results:
+                xs.append(float(ol[(p, sc)]["rmse_deg"]))
+                ys.append(_cl(results, p, sc, "mean_abs_offset_m")["mean"])
+                zs.append(_cl(results, p, sc, "autonomy_pct")["mean"])
+    return np.array(xs), np.array(ys), np.array(zs)
+
+
+def _summary(ol, results, cache: Cache, rho_off: float, n_pairs: int) -> list[str]:
+    models = [p for p in GEFU_POLICIES if (p, "all") in ol]
+    best_ol = min(models, key=lambda p: float(ol[(p, "all")]["rmse_deg"]))
+    learned = [p for p in models if p in results]
+    best_cl = min(learned, key=lambda p: (-_cl_mean(results, p, "autonomy_pct"), _cl_mean(results, p, "mean_abs_offset_m")))
+    refs = [f"the expert {_cl_mean(results, 'expert', 'autonomy_pct'):.0f} % / "
+            f"{_cl_mean(results, 'expert', 'mean_abs_offset_m'):.2f} m" if "expert" in results else "",
+            f"the zero-steering policy {_cl_mean(results, 'straight', 'autonomy_pct'):.0f} % / "
+            f"{_cl_mean(results, 'straight', 'mean_abs_offset_m'):.2f} m" if "straight" in results else ""]
+    return ["## Summary", "",
+            f"We trained {len(models)} steering regressors — GEFU@1 on grayscale frames (APS), on event frames (DVS) "
+            "and on both in one image (CMB), GEFU@2 with one backbone per input fused at pooling (DBL), Maqueda et "
+            f"al.'s event model and PilotNet — on {_minutes(cache):.3g} minutes of simulated DAVIS346 driving in "
+            f"{len(cache.conditions)} conditions, and scored each twice: open loop on held-out frames, as the paper "
+            "does, and closed loop, steering a highway-env car along roads no model saw in training. "
+            f"Open loop, {best_ol.upper()} has the lowest RMSE ({float(ol[(best_ol, 'all')]['rmse_deg']):.1f}°, EVA "
+            f"{float(ol[(best_ol, 'all')]['eva']):.2f}); on DDD17 the paper's best is {PAPER_BEST}. Closed loop, "
+            f"{best_cl.upper()} drives best (autonomy {_cl_mean(results, best_cl, 'autonomy_pct'):.0f} %, mean "
+            f"|offset| {_cl_mean(results, best_cl, 'mean_abs_offset_m'):.2f} m averaged over the conditions; "
+            + "; ".join(r for r in refs if r) + "). "
+            f"Across {n_pairs} (model, condition) pairs the rank correlation between open-loop RMSE and closed-loop "
+            f"offset is ρ = {_rho(rho_off)}.", ""]
+
+
+def _setup(cache: Cache, profile_name: str, results) -> list[str]:
+    prof, paper = get_profile(profile_name), get_profile("paper")
+    pr = cache.protocol
+    size = f"{prof.input_size}×{prof.input_size}" if prof.input_size else f"{cache.crop}×{cache.crop}"
+    first = next(iter(results.values()), {})
+    day = load_scenario("day")
+    return ["## Setup", "",
+            f"**Data.** One recording per condition ({', '.join(cache.conditions)}), DDD17 format, written by "
+            "`gefu-sim collect`: an expert (curvature feed-forward plus lateral feedback) drives with DART noise "
+            "injected, and the label is the expert's correction as a steering-wheel angle (ISO sign, degrees). "
+            f"The cache holds {len(cache)} samples of {pr.window_ms:g} ms, a {cache.crop}×{cache.crop} crop of the "
+            f"346×260 sensor. Split as in GEFU: the first {pr.train_s:g} s of every {pr.sequence_s:g} s to training, "
+            f"the rest to test. As in Maqueda et al.'s code, training keeps samples at ≥ {pr.train_min_speed_kmh:g} "
+            f"km/h and keeps {100 * pr.keep_fraction:.0f} % of those with |steering| < {pr.small_steer_deg:g}°; "
+            f"scores count test samples at ≥ {pr.test_min_speed_kmh:g} km/h. Labels: mean "
+            f"{cache.label_scaling.mean_deg:.1f}°, std {cache.label_scaling.std_deg:.1f}° (training split).", "",
+            f"**Models.** The `{profile_name}` profile: {prof.backbone} on the crop resized to {size}, batch "
+            f"{prof.batch_size}, Adam {prof.lr:g} (decay {prof.weight_decay:g}), at most {prof.epochs} epochs with "
+            f"early stopping (patience {prof.patience})"
+            + (f", {prof.max_train_samples} training samples drawn per epoch" if prof.max_train_samples else "")
+            + f"; no ImageNet initialisation (no weights can be downloaded here). The paper's profile is {paper.backbone} "
+            f"at {cache.crop}×{cache.crop}, batch {paper.batch_size}, Adam {paper.lr:g}, {paper.epochs} epochs.", "",
+            f"**Closed loop.** Each policy steers (speed is held by the scenario) for {EPISODES} episodes × "
+            f"{SECONDS:g} s per condition, seeds {SEED}, {SEED + 1}, …; highway-env runs at {day.sim_hz} Hz with the "
+            f"sensors fed every sub-step, the policy acts at {day.policy_hz} Hz. When the car drifts more than "
+            f"{first.get('intervention_offset_m', INTERVENTION_OFFSET_M):g} m from the lane centre, leaves the road or "
+            f"crashes, it is re-centred and the episode goes on; autonomy = 1 − {INTERVENTION_PENALTY_S:g} s × "
+            "interventions / elapsed time (Bojarski et al. 2016), which goes negative when interventions come more "
+            "often than every 6 s. Intervals are 95 % t-intervals over the episodes. The expert (privileged state), "
+            "a zero-steering policy and stable-baselines3 PPO (on state and on DVS frames) are the references.", ""]
+
+
+def _open_loop(ol, cache: Cache, open_dir: Path) -> list[str]:
+    lines = ["## Open loop (Table II analogue, test split)", "",
+             (open_dir / "table_ii.md").read_text().split("\n", 2)[2].strip(), "",
+             "Per condition, RMSE in degrees:", "",
+             "| policy | " + " | ".join(cache.conditions) + " |", "|---|" + "---|" * len(cache.conditions)]
+    for p in GEFU_POLICIES:
+        lines.append(f"| {p} | " + " | ".join(f"{float(ol[(p, c)]['rmse_deg']):.1f}" if (p, c) in ol else ""
+                                                for c in cache.conditions) + " |")
+    return lines + ["", f"![Fig. 2: predictions along a test sequence](open_loop/{open_dir.name}/fig2_sequence.png)", "",
+                    f"![Fig. 3: wrong-direction predictions](open_loop/{open_dir.name}/fig3_wrong_direction.png)", ""]
+
+
+def _closed_loop(results_dir: Path) -> list[str]:
+    videos = sorted((results_dir / "closed_loop" / "videos").glob("*.mp4")) if (results_dir / "closed_loop" / "videos").is_dir() else []
+    picks = [v for v in videos if v.stem in ("dbl_night", "cmb_tunnel", "aps_glare", "straight_day")]
+    return ["## Closed loop", "", (results_dir / "closed_loop" / "compare.md").read_text().split("\n", 3)[3].strip(), "",
+            "![closed-loop comparison](closed_loop/compare.png)", "",
+            "Rollout videos (APS with the policy's and the expert's steering | DVS | top-down), first 10 s of each "
+            "policy's first episode per condition: " + (", ".join(f"[{v.stem}](closed_loop/videos/{v.name})" for v in picks)
+                                                         or "none") + f"; all {len(videos)} in `closed_loop/videos/`.", ""]
+
+
+FUSION_QUESTIONS = (("night", "aps"), ("glare", "aps"), ("tunnel", "aps"), ("stop_and_go", "dvs"))
+
+
+def _questions(ol, results, rho_off, rho_aut, n_pairs) -> list[str]:
+    """The paper's claims as a table of fusion-vs-single-modality comparisons, then the verdicts."""
+    lines = ["## The paper's questions, answered from these numbers", "",
+             "**Does fusion beat grayscale at night, in glare and in tunnels, and events in stop-and-go?** Each cell: "
+             "fusion vs the single modality; *better*/*worse* only where the 95 % intervals are apart.", "",
+             "| condition | comparison | autonomy (%) | mean abs offset (m) | open-loop RMSE (°) |", "|---|---|---|---|---|"]
+    tally = {"offset": [], "rmse": []}
+    for sc, single in FUSION_QUESTIONS:
+        for f in ("cmb", "dbl"):
+            if f not in results or single not in results:
+                continue
+            cells = []
+            for key, higher in (("autonomy_pct", True), ("mean_abs_offset_m", False)):
+                ma, mb = _cl(results, f, sc, key), _cl(results, single, sc, key)
+                v = _verdict(ma, mb, higher)
+                cells.append(f"{ma['mean']:.2f} vs {mb['mean']:.2f} — {v}")
+                if key == "mean_abs_offset_m":
+                    tally["offset"].append(v)
+            if (f, sc) in ol and (single, sc) in ol:
+                ra, rb = float(ol[(f, sc)]["rmse_deg"]), float(ol[(single, sc)]["rmse_deg"])
+                cells.append(f"{ra:.1f} vs {rb:.1f} — {'lower' if ra < rb else 'higher'}")
+                tally["rmse"].append(ra < rb)
+            else:
+                cells.append("")
+            lines.append(f"| {sc} | {f.upper()} vs {single.upper()} | " + " | ".join(cells) + " |")
+    n = len(tally["offset"])
+    lines += ["", f"Over these {n} comparisons fusion keeps the car closer to the lane centre in "
+              f"{tally['offset'].count('better')}, further from it in {tally['offset'].count('worse')}, and cannot be told "
+              f"apart in {n - tally['offset'].count('better') - tally['offset'].count('worse')}; open loop its RMSE is lower in "
+              f"{sum(tally['rmse'])} of {len(tally['rmse'])}.", ""]
+    easy = [sc for sc in DEFAULT_SCENARIOS if "straight" in results and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
+    if easy:
+        lines += [f"Caveat: in {', '.join(easy)} even the zero-steering policy keeps 100 % autonomy over these {SECONDS:g} s "
+                  "episodes (those roads' first stretch is nearly straight), so there autonomy cannot separate the "
+                  "models; the mean offset still can.", ""]
+    r_cmb, r_dbl = float(ol[("cmb", "all")]["rmse_deg"]), float(ol[("dbl", "all")]["rmse_deg"])
+    a_cmb, a_dbl = _cl_mean(results, "cmb", "autonomy_pct"), _cl_mean(results, "dbl", "autonomy_pct")
+    o_cmb, o_dbl = _cl_mean(results, "cmb", "mean_abs_offset_m"), _cl_mean(results, "dbl", "mean_abs_offset_m")
+    lines += [f"**Does the paper's CMB ≥ DBL hold?** Open loop: RMSE {r_cmb:.2f}° (CMB) vs {r_dbl:.2f}° (DBL) — "
+              f"{'holds' if r_cmb <= r_dbl else 'does not hold'} here. Closed loop, averaged over the conditions: autonomy "
+              f"{a_cmb:.1f} % vs {a_dbl:.1f} %, mean abs offset {o_cmb:.2f} vs {o_dbl:.2f} m — "
+              f"{'holds' if (a_cmb, -o_cmb) >= (a_dbl, -o_dbl) else 'does not hold'}.", "",
+              f"**Does open-loop RMSE predict closed-loop driving?** Over {n_pairs} (model, condition) pairs, Spearman ρ "
+              f"between open-loop RMSE and closed-loop mean abs offset is {_rho(rho_off)}, and between open-loop RMSE and "
+              f"autonomy {_rho(rho_aut)} (a perfect predictor would give +1 and −1). Codevilla et al. (2018, \"On offline "
+              "evaluation of vision-based driving models\") found offline error only weakly predictive of driving "
+              "quality across models and conditions.", ""]
+    return lines
+
+
+def _differences(ol, cache: Cache, profile_name: str) -> list[str]:
+    prof = get_profile(profile_name)
+    order = sorted((p for p in ("aps", "dvs", "cmb", "dbl") if (p, "all") in ol), key=lambda p: float(ol[(p, "all")]["rmse_deg"]))
+    others = [_slow_share(cache, c) for c in cache.conditions if c != "stop_and_go"]
+    return ["## Where we differ from the paper", "",
+            f"- Open-loop ranking here (best first, by RMSE): {', '.join(p.upper() for p in order)}; the paper's on "
+            f"DDD17: {PAPER_ORDER}.",
+            f"- Our errors are measured on steering-wheel angles of a simulated expert with DART noise (labels span "
+            f"{cache.steering_deg.min():.0f}° to {cache.steering_deg.max():.0f}°, std {cache.label_scaling.std_deg:.0f}°), "
+            f"from {_minutes(cache):.3g} minutes of data, trained with the {profile_name} profile ({prof.backbone}"
+            + (f" at {prof.input_size}×{prof.input_size}" if prof.input_size else "") + f", {prof.epochs} epochs at most, "
+            "no ImageNet start) — the paper trains ImageNet ResNet50 at 200×200 on 12 h of real driving for 100 epochs. "
+            "The noise injected to show the expert's corrections makes our labels far more spread (and partly "
+            "unpredictable from one frame) than a human's; small data and small inputs cap what any model learns; "
+            "the renderer's scenes are simpler than real roads (box scenery, no weather texture).",
+            f"- Speed thresholds as in Maqueda et al.'s code leave out {_slow_share(cache, 'stop_and_go'):.0f} % of "
+            f"stop_and_go's test samples (the stops) and at most {max(others) if others else float('nan'):.0f} % of any "
+            "other condition's. In the closed loop every step counts, stops included.",
+            f"- Closed-loop episodes use seeds from {SEED} on: roads, traffic and noise that the recordings (seed 0) "
+            "never showed the models. The closed loop measures what the paper cannot: errors compound, and a model "
+            "whose open-loop error is dominated by the expert's noisy corrections may still drive well, or not.", ""]
+
+
+def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], seconds_taken: float) -> list[str]:
+    total = sum(stage_seconds.values())
+    group = lambda prefix: sum(v for k, v in stage_seconds.items() if k.startswith(prefix)) / 60  # noqa: E731
+    return ["## Reproduction", "",
+            f"Command: `{command}` (or `make reproduce`, which also sets up `.venv`)  ",
+            f"Git commit: `{git_commit()}`  ", f"Machine: {machine}  ",
+            f"Compute time of the study: {total / 60:.0f} min — data {group('data'):.0f}, training {group('train'):.0f}, "
+            f"open loop {group('open loop'):.0f}, closed loop {group('closed loop'):.0f} (each stage timed when it ran; "
+            f"per stage in `timings.json`). This invocation: {seconds_taken / 60:.1f} min.", "",
+            "Each stage is cached by a fingerprint of its inputs, so rerunning the command redoes only what changed.", ""]
+
+
+def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
+                 command: str, stage_seconds: dict[str, float], machine: str, results_dir: Path) -> Path:
+    """Write results_dir/README.md. open_dir holds metrics.csv and table_ii.md, results_dir/
+    closed_loop/compare.md the comparison; results maps policy → its closed-loop json."""
+    ol, cache = _open_loop_rows(open_dir), Cache(cache_path)
+    xs, ys, zs = _rank_pairs(ol, results)
+    rho_off, rho_aut = spearman(xs, ys), spearman(xs, zs)
+    lines = [f"# Do event-camera steering models drive? GEFU in closed loop ({profile_name} profile)", "",
+             "Every number below was produced by the code in this repository on gefu-sim's own simulated data; the "
+             "paper's numbers are from real DDD17 driving and are quoted only for orientation.", ""]
+    lines += _summary(ol, results, cache, rho_off, len(xs))
+    lines += _setup(cache, profile_name, results)
+    lines += _open_loop(ol, cache, open_dir)
+    lines += _closed_loop(results_dir)
+    lines += _questions(ol, results, rho_off, rho_aut, len(xs))
+    lines += _differences(ol, cache, profile_name)
+    lines += _reproduction(command, machine, stage_seconds, seconds_taken)
+    lines += ["## Index", "",
+              f"- Open loop: `open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, predictions_*.csv, fig2_sequence.png, "
+              "fig3_wrong_direction.png)",
+              "- Closed loop: `closed_loop/<policy>.{csv,json,md}`, `compare.md`, `compare.png`; SB3 training curves "
+              "`closed_loop/sb3_ppo_*_curve.{csv,png}`; rollout videos `closed_loop/videos/<policy>_<scenario>.mp4`",
+              "- Compute time per stage: `timings.json`; benchmarks: `bench/*.json`", ""]
+    path = results_dir / "README.md"
+    tmp = path.with_name(".README.md.partial")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+    return path
