@@ -248,12 +248,14 @@ def _differences(ol, cache: Cache, profile_name: str) -> list[str]:
             "whose open-loop error is dominated by the expert's noisy corrections may still drive well, or not.", ""]
 
 
-def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], seconds_taken: float) -> list[str]:
+def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], seconds_taken: float,
+                  commits: list[str]) -> list[str]:
     total = sum(stage_seconds.values())
     group = lambda prefix: sum(v for k, v in stage_seconds.items() if k.startswith(prefix)) / 60  # noqa: E731
     return ["## Reproduction", "",
             f"Command: `{command}` (or `make reproduce`, which also sets up `.venv`)  ",
-            f"Git commit: `{git_commit()}`  ", f"Machine: {machine}  ",
+            "Results produced by commit " + ", ".join(f"`{c}`" for c in commits) + f"; report written by `{git_commit()}`  ",
+            f"Machine: {machine}  ",
             f"Compute time of the study: {total / 60:.0f} min — data {group('data'):.0f}, training {group('train'):.0f}, "
             f"open loop {group('open loop'):.0f}, closed loop {group('closed loop'):.0f} (each stage timed when it ran; "
             f"per stage in `timings.json`). This invocation: {seconds_taken / 60:.1f} min.", "",
@@ -261,7 +263,8 @@ def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], s
 
 
 def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
-                 command: str, stage_seconds: dict[str, float], machine: str, results_dir: Path) -> Path:
+                 command: str, stage_seconds: dict[str, float], machine: str, results_dir: Path,
+                 commits: list[str]) -> Path:
     """Write results_dir/README.md. open_dir holds metrics.csv and table_ii.md, results_dir/
     closed_loop/compare.md the comparison; results maps policy → its closed-loop json."""
     ol, cache = _open_loop_rows(open_dir), Cache(cache_path)
@@ -276,7 +279,7 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
     lines += _closed_loop(results_dir)
     lines += _questions(ol, results, rho_off, rho_aut, len(xs))
     lines += _differences(ol, cache, profile_name)
-    lines += _reproduction(command, machine, stage_seconds, seconds_taken)
+    lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits)
     lines += ["## Index", "",
               f"- Open loop: `open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, predictions_*.csv, fig2_sequence.png, "
               "fig3_wrong_direction.png)",

@@ -19,7 +19,7 @@ from pathlib import Path
 from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.data.cache import Cache
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, evaluate_closed_loop
-from gefu_sim.models.checkpoint import read_meta
+from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.pipeline import REPO_ROOT, closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
 from gefu_sim.policies.base import make_policy
@@ -42,15 +42,18 @@ class StageClock:
     def __init__(self, path: Path, profile_name: str) -> None:
         self.path = path
         old = json.loads(path.read_text()) if path.exists() else {}
-        self.stages: dict[str, float] = old.get("stages", {}) if old.get("profile") == profile_name else {}
+        same = old.get("profile") == profile_name
+        self.stages: dict[str, float] = old.get("stages", {}) if same else {}
+        self.commits: dict[str, str] = old.get("commits", {}) if same else {}  # the code each stage ran
         self.profile_name = profile_name
 
     def record(self, stage: str, seconds: float) -> None:
         self.stages[stage] = round(seconds, 1)
+        self.commits[stage] = git_commit()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f".{self.path.name}.partial")
-        tmp.write_text(json.dumps({"profile": self.profile_name, "machine": machine_line(), "stages": self.stages},
-                                  indent=1))
+        tmp.write_text(json.dumps({"profile": self.profile_name, "machine": machine_line(), "stages": self.stages,
+                                   "commits": self.commits}, indent=1))
         os.replace(tmp, self.path)
 
     def run(self, stage: str, fn, *args, **kwargs):
@@ -58,6 +61,16 @@ class StageClock:
         out = fn(*args, **kwargs)
         self.record(stage, time.perf_counter() - t0)
         return out
+
+
+def stage_commits(profile_name: str, clock: StageClock) -> list[str]:
+    """The commits whose code produced the results: from the stage clock and the checkpoints."""
+    commits = set(clock.commits.values())
+    for name in GEFU_POLICIES:
+        path = load_policy_spec(name).checkpoint_path(profile_name)
+        if path.exists():
+            commits.add(str(read_meta(path).get("git_commit", "unknown")))
+    return sorted(commits)
 
 
 def machine_line() -> str:
@@ -144,6 +157,6 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
     results = closed_loop_stage(profile_name, clock)
     compare(list(GEFU_POLICIES + OTHER_POLICIES), RESULTS / "closed_loop")
     path = write_report(profile_name, cache_path, open_dir, results, time.perf_counter() - t0, command, clock.stages,
-                        machine_line(), RESULTS)
+                        machine_line(), RESULTS, stage_commits(profile_name, clock))
     _log(f"wrote {path}")
     return path

@@ -58,7 +58,7 @@ def study(tmp_path):
 def test_report_answers_follow_the_numbers(study):
     cache, open_dir, results, clock, root = study
     path = write_report("quick", cache, open_dir, results, 42.0, "gefu-sim reproduce --profile quick", clock.stages,
-                        "test machine", root)
+                        "test machine", root, ["abc123"])
     text = path.read_text()
     # Offsets rise with RMSE and autonomy falls (two conditions × six models): ρ = +1 and −1.
     assert "Over 12 (model, condition) pairs" in text
@@ -69,6 +69,7 @@ def test_report_answers_follow_the_numbers(study):
     assert "Caveat: in fog even the zero-steering" in text  # only where it kept 100 %
     assert "| night | CMB vs APS | 89.00 vs 69.00 — better | 0.11 vs 0.31 — better | 11.0 vs 31.0 — lower |" in text
     assert "Over these 8 comparisons fusion keeps the car closer to the lane centre in 8," in text
+    assert "Results produced by commit `abc123`" in text
     assert "on 0.1 minutes of simulated" in text  # two 3 s recordings
     assert "Compute time of the study: 17 min — data 2, training 10, open loop 0, closed loop 5" in text
     assert text.index("## Summary") < text.index("## Setup") < text.index("## Open loop") < text.index("## Reproduction")
@@ -81,5 +82,6 @@ def test_stage_clock_keeps_earlier_stages_and_resets_on_another_profile(tmp_path
     clock.run("train aps", sum, [1, 2])
     assert "train aps" in StageClock(tmp_path / "t.json", "quick").stages
     assert StageClock(tmp_path / "t.json", "paper").stages == {}
-    assert json.loads((tmp_path / "t.json").read_text())["profile"] == "quick"
+    saved = json.loads((tmp_path / "t.json").read_text())
+    assert saved["profile"] == "quick" and set(saved["commits"]) == {"train aps"}
 
