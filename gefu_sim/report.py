@@ -20,7 +20,7 @@ from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, INTERVENTION_OFFS
 from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
 from gefu_sim.models.checkpoint import git_commit
 from gefu_sim.models.profiles import get_profile
-from gefu_sim.reproduce import EPISODES, GEFU_POLICIES, SECONDS, SEED
+from gefu_sim.reproduce import EPISODES, GEFU_POLICIES, OTHER_POLICIES, SECONDS, SEED
 
 PAPER_BEST = "CMB"  # GEFU's Table II on DDD17: CMB, DVS, DBL, APS by RMSE
 PAPER_ORDER = "CMB, DVS, DBL, APS"
@@ -115,7 +115,24 @@ def _summary(ol, results, cache: Cache, rho_off: float, n_pairs: int) -> list[st
             f"|offset| {_cl_mean(results, best_cl, 'mean_abs_offset_m'):.2f} m averaged over the conditions; "
             + "; ".join(r for r in refs if r) + "). "
             f"Across {n_pairs} (model, condition) pairs the rank correlation between open-loop RMSE and closed-loop "
-            f"offset is ρ = {_rho(rho_off)}.", ""]
+            f"offset is ρ = {_rho(rho_off)}.", "",
+            *headline_table(ol, results), "",
+            "Closed-loop columns are means over the conditions of the per-condition means; – : not an open-loop model.",
+            ""]
+
+
+def headline_table(ol, results) -> list[str]:
+    """One row per policy: open-loop RMSE/EVA (test split, all conditions) and closed-loop
+    scores averaged over the conditions."""
+    lines = ["| policy | open-loop RMSE (°) | EVA | autonomy (%) | mean abs offset (m) | in lane (%) |",
+             "|---|---|---|---|---|---|"]
+    for p in [p for p in GEFU_POLICIES + OTHER_POLICIES if p in results or (p, "all") in ol]:
+        o = ol.get((p, "all"))
+        cl = [f"{_cl_mean(results, p, k):.{d}f}" if p in results else "" for k, d in
+              (("autonomy_pct", 1), ("mean_abs_offset_m", 2), ("in_lane_pct", 1))]
+        lines.append(f"| {p} | " + (f"{float(o['rmse_deg']):.1f} | {float(o['eva']):.2f}" if o else "– | –")
+                     + " | " + " | ".join(cl) + " |")
+    return lines
 
 
 def _setup(cache: Cache, profile_name: str, results) -> list[str]:

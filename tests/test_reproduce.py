@@ -44,10 +44,12 @@ def study(tmp_path):
     (tmp_path / "closed_loop" / "compare.md").write_text("# Compare\n\nintro\n\n| policy | autonomy |\n")
     shift = {"night": 1, "stop_and_go": 2}  # as in the open-loop rows above
     results = {p: {"intervals": {sc: {"autonomy_pct": _interval(100.0 - r - shift.get(sc, 0)),
-                                      "mean_abs_offset_m": _interval((r + shift.get(sc, 0)) / 100)}
+                                      "mean_abs_offset_m": _interval((r + shift.get(sc, 0)) / 100),
+                                      "in_lane_pct": _interval(100.0)}
                                  for sc in DEFAULT_SCENARIOS}} for p, r in RMSE.items()}
     results["straight"] = {"intervals": {sc: {"autonomy_pct": _interval(100.0 if sc == "fog" else -50.0),
-                                              "mean_abs_offset_m": _interval(2.0)} for sc in DEFAULT_SCENARIOS}}
+                                              "mean_abs_offset_m": _interval(2.0), "in_lane_pct": _interval(50.0)}
+                                         for sc in DEFAULT_SCENARIOS}}
     clock = StageClock(tmp_path / "timings.json", "quick")
     clock.record("data", 120.0)
     clock.record("train dbl", 600.0)
@@ -70,6 +72,8 @@ def test_report_answers_follow_the_numbers(study):
     assert "| night | CMB vs APS | 89.00 vs 69.00 — better | 0.11 vs 0.31 — better | 11.0 vs 31.0 — lower |" in text
     assert "Over these 8 comparisons fusion keeps the car closer to the lane centre in 8," in text
     assert "Results produced by commit `abc123`" in text
+    assert "| cmb | 10.0 | 0.90 | 89.6 | 0.10 | 100.0 |" in text  # headline: closed loop averaged over conditions
+    assert "| straight | – | – | -31.2 | 2.00 | 50.0 |" in text
     assert "on 0.1 minutes of simulated" in text  # two 3 s recordings
     assert "Compute time of the study: 17 min — data 2, training 10, open loop 0, closed loop 5" in text
     assert text.index("## Summary") < text.index("## Setup") < text.index("## Open loop") < text.index("## Reproduction")
