@@ -138,15 +138,15 @@ def headline_table(ol, results) -> list[str]:
 def _setup(cache: Cache, profile_name: str, results) -> list[str]:
     prof, paper = get_profile(profile_name), get_profile("paper")
     pr = cache.protocol
-    size = f"{prof.input_size}×{prof.input_size}" if prof.input_size else f"{cache.crop}×{cache.crop}"
     first = next(iter(results.values()), {})
     day = load_scenario("day")
+    size = f"{prof.input_size}×{prof.input_size}" if prof.input_size else f"{cache.crop}×{cache.crop}"
     return ["## Setup", "",
             f"**Data.** One recording per condition ({', '.join(cache.conditions)}), DDD17 format, written by "
             "`gefu-sim collect`: an expert (curvature feed-forward plus lateral feedback) drives with DART noise "
             "injected, and the label is the expert's correction as a steering-wheel angle (ISO sign, degrees). "
             f"The cache holds {len(cache)} samples of {pr.window_ms:g} ms, a {cache.crop}×{cache.crop} crop of the "
-            f"346×260 sensor. Split as in GEFU: the first {pr.train_s:g} s of every {pr.sequence_s:g} s to training, "
+            f"{day.camera.width}×{day.camera.height} sensor. Split as in GEFU: the first {pr.train_s:g} s of every {pr.sequence_s:g} s to training, "
             f"the rest to test. As in Maqueda et al.'s code, training keeps samples at ≥ {pr.train_min_speed_kmh:g} "
             f"km/h and keeps {100 * pr.keep_fraction:.0f} % of those with |steering| < {pr.small_steer_deg:g}°; "
             f"scores count test samples at ≥ {pr.test_min_speed_kmh:g} km/h. Labels: mean "

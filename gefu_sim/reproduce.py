@@ -2,10 +2,11 @@
 
 Stages: sim recordings → cache → train APS, DVS, CMB, DBL, Maqueda, PilotNet → SB3 baselines →
 open-loop evaluation on the cache's test split → closed-loop evaluation of every policy over
-all conditions → comparison → results/README.md (gefu_sim.report). Recordings are cached by file, the cache by
-the fingerprint of its sources and protocol, checkpoints by the data fingerprint and profile
-in their metadata, evaluations by the fingerprint of the policies and settings, so a rerun
-redoes only what changed and an interrupted run resumes where it stopped.
+all conditions → comparison → results/README.md (written by gefu_sim.report). Recordings are
+cached by file, the cache by the fingerprint of its sources and protocol, checkpoints by the
+data fingerprint and profile in their metadata, evaluations by the fingerprint of the policies
+and settings, so a rerun redoes only what changed and an interrupted run resumes where it
+stopped. Stage wall times go to results/timings.json.
 """
 
 from __future__ import annotations
