@@ -106,12 +106,12 @@ def _summary(ol, results, cache: Cache, rho_off: float, n_pairs: int) -> list[st
     return ["## Summary", "",
             f"We trained {len(models)} steering regressors — GEFU@1 on grayscale frames (APS), on event frames (DVS) "
             "and on both in one image (CMB), GEFU@2 with one backbone per input fused at pooling (DBL), Maqueda et "
-            f"al.'s event model and PilotNet — on {_minutes(cache):.3g} minutes of simulated DAVIS346 driving in "
+            f"al.'s event model and PilotNet — on {_minutes(cache):.2g} minutes of simulated DAVIS346 driving in "
             f"{len(cache.conditions)} conditions, and scored each twice: open loop on held-out frames, as the paper "
             "does, and closed loop, steering a highway-env car along roads no model saw in training. "
             f"Open loop, {best_ol.upper()} has the lowest RMSE ({float(ol[(best_ol, 'all')]['rmse_deg']):.1f}°, EVA "
             f"{float(ol[(best_ol, 'all')]['eva']):.2f}); on DDD17 the paper's best is {PAPER_BEST}. Closed loop, "
-            f"{best_cl.upper()} drives best (autonomy {_cl_mean(results, best_cl, 'autonomy_pct'):.0f} %, mean "
+            f"{best_cl.upper()} drives best (highest autonomy, ties broken by the smaller offset: autonomy {_cl_mean(results, best_cl, 'autonomy_pct'):.0f} %, mean "
             f"|offset| {_cl_mean(results, best_cl, 'mean_abs_offset_m'):.2f} m averaged over the conditions; "
             + "; ".join(r for r in refs if r) + "). "
             f"Across {n_pairs} (model, condition) pairs the rank correlation between open-loop RMSE and closed-loop "
@@ -224,9 +224,9 @@ def _questions(ol, results, rho_off, rho_aut, n_pairs) -> list[str]:
               f"{sum(tally['rmse'])} of {len(tally['rmse'])}.", ""]
     easy = [sc for sc in DEFAULT_SCENARIOS if "straight" in results and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
     if easy:
-        lines += [f"Caveat: in {', '.join(easy)} even the zero-steering policy keeps 100 % autonomy over these {SECONDS:g} s "
-                  "episodes (those roads' first stretch is nearly straight), so there autonomy cannot separate the "
-                  "models; the mean offset still can.", ""]
+        lines += [f"Caveat: in {' and '.join(easy)} even the zero-steering policy keeps 100 % autonomy over these "
+                  f"{SECONDS:g} s episodes (the road bends too little in that time to push a car that does not steer "
+                  "out of its lane), so there autonomy cannot separate the models; the mean offset still can.", ""]
     r_cmb, r_dbl = float(ol[("cmb", "all")]["rmse_deg"]), float(ol[("dbl", "all")]["rmse_deg"])
     a_cmb, a_dbl = _cl_mean(results, "cmb", "autonomy_pct"), _cl_mean(results, "dbl", "autonomy_pct")
     o_cmb, o_dbl = _cl_mean(results, "cmb", "mean_abs_offset_m"), _cl_mean(results, "dbl", "mean_abs_offset_m")
@@ -251,7 +251,7 @@ def _differences(ol, cache: Cache, profile_name: str) -> list[str]:
             f"DDD17: {PAPER_ORDER}.",
             f"- Our errors are measured on steering-wheel angles of a simulated expert with DART noise (labels span "
             f"{cache.steering_deg.min():.0f}° to {cache.steering_deg.max():.0f}°, std {cache.label_scaling.std_deg:.0f}°), "
-            f"from {_minutes(cache):.3g} minutes of data, trained with the {profile_name} profile ({prof.backbone}"
+            f"from {_minutes(cache):.2g} minutes of data, trained with the {profile_name} profile ({prof.backbone}"
             + (f" at {prof.input_size}×{prof.input_size}" if prof.input_size else "") + f", {prof.epochs} epochs at most, "
             "no ImageNet start) — the paper trains ImageNet ResNet50 at 200×200 on 12 h of real driving for 100 epochs. "
             "The noise injected to show the expert's corrections makes our labels far more spread (and partly "

@@ -65,7 +65,7 @@ def test_report_answers_follow_the_numbers(study):
     # Offsets rise with RMSE and autonomy falls (two conditions × six models): ρ = +1 and −1.
     assert "Over 12 (model, condition) pairs" in text
     assert "Open loop, CMB has the lowest RMSE (10.0°, EVA 0.90)" in text
-    assert "Closed loop, CMB drives best (autonomy 90 %" in text  # mean over the eight conditions
+    assert "CMB drives best (highest autonomy, ties broken by the smaller offset: autonomy 90 %" in text
     assert "mean abs offset is +1.00" in text and "autonomy -1.00" in text
     assert "CMB ≥ DBL hold?** Open loop: RMSE 10.00° (CMB) vs 20.00° (DBL) — holds" in text
     assert "Caveat: in fog even the zero-steering" in text  # only where it kept 100 %
