@@ -11,6 +11,7 @@ stopped. Stage wall times go to results/timings.json.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -113,15 +114,21 @@ def open_loop_stage(profile_name: str, cache_path: Path, clock: StageClock) -> P
 
     out = RESULTS / "open_loop" / cache_path.stem
     stamp = {n: policy_fingerprint(load_policy_spec(n), profile_name) for n in GEFU_POLICIES}
-    stamp_path = out / "stamp.json"
-    if stamp_path.exists() and json.loads(stamp_path.read_text()) == stamp:
+    stamp_path, metrics = out / "stamp.json", out / "metrics.csv"
+    # The stamp also holds the metrics file's hash: a metrics.csv replaced since (a checkout of
+    # older results, say) no longer matches, and the stage runs again.
+    if stamp_path.exists() and metrics.exists() and json.loads(stamp_path.read_text()) == {**stamp, "metrics": _sha(metrics)}:
         _log("open loop: up to date")
         return out
     _log("open loop: " + ", ".join(GEFU_POLICIES))
     clock.run("open loop", evaluate_offline, [load_policy_spec(n) for n in GEFU_POLICIES], cache_path,
               RESULTS / "open_loop", profile=profile_name)
-    stamp_path.write_text(json.dumps(stamp))
+    stamp_path.write_text(json.dumps({**stamp, "metrics": _sha(metrics)}))
     return out
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
 def closed_loop_stage(profile_name: str, clock: StageClock) -> dict[str, dict]:
