@@ -127,7 +127,8 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
             if samples.n == 0:
                 raise DataError("the sources produced no samples (are the recordings shorter than one window?)")
             if not train_labels:
-                raise DataError("no training samples: recordings shorter than the split's train_s, or all dropped by balancing or the training speed threshold")
+                raise DataError("no training samples: recordings shorter than the split's train_s, or all dropped "
+                                "by balancing or the training speed threshold")
             h5.attrs["gefu_format"] = "cache"
             h5.attrs["protocol"] = cfg.to_json()
             h5.attrs["crop"] = crop_px
