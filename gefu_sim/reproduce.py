@@ -117,7 +117,8 @@ def open_loop_stage(profile_name: str, cache_path: Path, clock: StageClock) -> P
     stamp_path, metrics = out / "stamp.json", out / "metrics.csv"
     # The stamp also holds the metrics file's hash: a metrics.csv replaced since (a checkout of
     # older results, say) no longer matches, and the stage runs again.
-    if stamp_path.exists() and metrics.exists() and json.loads(stamp_path.read_text()) == {**stamp, "metrics": _sha(metrics)}:
+    current = stamp_path.exists() and metrics.exists()
+    if current and json.loads(stamp_path.read_text()) == {**stamp, "metrics": _sha(metrics)}:
         _log("open loop: up to date")
         return out
     _log("open loop: " + ", ".join(GEFU_POLICIES))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from gefu_sim.data.cache import Cache, build_cache
+from gefu_sim.data.cache import Cache, build_cache, fingerprint
 from gefu_sim.data.ddd17_format import BLOCK_ROWS, CHUNK_ROWS, DEVICE_WRAP_US, DVS_SHAPE, EXPORT_SIGNALS, HEADER, SIGNALS
 from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN, AugmentConfig, LabelScaling, ProtocolConfig, augment, balance, split_codes
 from gefu_sim.data.reader import DataError, ExportRecording, RawRecording
@@ -192,6 +192,22 @@ def test_cache_statistics_splits_and_dataset(tmp_path):
     loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2)
     x, y = next(iter(loader))
     assert x.shape == (8, 3, 64, 64) and y.shape == (8, 1) and float(y.abs().max()) <= 1.0
+
+
+def test_cache_fingerprint_survives_a_move_but_not_an_edit(tmp_path):
+    import os
+    import shutil
+
+    synthetic_recording(tmp_path / "a" / "r.hdf5", seconds=1.0)
+    cfg = ProtocolConfig()
+    before = fingerprint([tmp_path / "a" / "r.hdf5"], cfg, 200)
+    shutil.move(tmp_path / "a", tmp_path / "b")  # a renamed checkout keeps its cache
+    moved = tmp_path / "b" / "r.hdf5"
+    assert fingerprint([moved], cfg, 200) == before
+    assert fingerprint([moved], cfg, 100) != before
+    st = moved.stat()
+    os.utime(moved, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))  # rewritten since
+    assert fingerprint([moved], cfg, 200) != before
 
 
 def _write_export(path, n=40, pad=24):

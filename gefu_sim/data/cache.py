@@ -38,10 +38,13 @@ CHUNK = 32
 
 
 def fingerprint(paths: list[Path], cfg: ProtocolConfig, crop_px: int) -> str:
+    """Identity of a cache's inputs: the protocol, the crop and each source's name, size and
+    modification time (make's and rsync's quick check). The folder is left out so that a
+    checkout moved or renamed with its data (mv, cp -a) keeps its cache and checkpoints."""
     h = hashlib.sha256(cfg.to_json().encode() + str(crop_px).encode())
     for p in paths:
         st = p.stat()
-        h.update(f"{p.resolve()}:{st.st_size}:{st.st_mtime_ns}".encode())
+        h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
     return h.hexdigest()[:16]
 
 
