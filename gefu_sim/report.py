@@ -17,7 +17,7 @@ from gefu_sim.data.cache import Cache
 from gefu_sim.data.protocol import SLOW, TEST
 from gefu_sim.env.scenario import load_scenario
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, INTERVENTION_OFFSET_M
-from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
+from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S, paired_difference
 from gefu_sim.models.checkpoint import git_commit
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.reproduce import EPISODES, GEFU_POLICIES, OTHER_POLICIES, SECONDS, SEED
@@ -192,6 +192,35 @@ def _closed_loop(results_dir: Path) -> list[str]:
 FUSION_QUESTIONS = (("night", "aps"), ("glare", "aps"), ("tunnel", "aps"), ("stop_and_go", "dvs"))
 
 
+POOLED_PAIRS = (("cmb", "aps"), ("dbl", "aps"), ("cmb", "dvs"), ("dbl", "dvs"), ("cmb", "dbl"))
+
+
+def _difference(d: dict, unit: str, lower_better: bool) -> str:
+    """'+0.02 [-0.01, +0.05] m — cannot tell'; 'better' or 'worse' where the interval excludes 0."""
+    n = 2 if unit == "m" else 1
+    text = f"{d['mean']:+.{n}f} [{d['lo']:+.{n}f}, {d['hi']:+.{n}f}] {unit}"
+    if not (np.isfinite(d["lo"]) and (d["lo"] > 0 or d["hi"] < 0)):
+        return text + " — cannot tell"
+    return text + (" — better" if (d["mean"] < 0) == lower_better else " — worse")
+
+
+def _pooled(results) -> list[str]:
+    """Fusion vs single modality over all conditions, episodes paired by road (scenario, seed)."""
+    pairs = [(a, b) for a, b in POOLED_PAIRS if "per_episode" in results.get(a, {}) and "per_episode" in results.get(b, {})]
+    if not pairs:
+        return []
+    lines = ["**Pooled over the conditions.** Every policy drove the same roads (condition and seed), so episodes "
+             "pair up; the mean difference over the pairs, with its 95 % t-interval, removes the spread the two "
+             "policies share (some roads and conditions are harder for everyone):", "",
+             "| comparison | pairs | Δ mean abs offset | Δ autonomy |", "|---|---|---|---|"]
+    for a, b in pairs:
+        ra, rb = results[a]["per_episode"], results[b]["per_episode"]
+        off, aut = paired_difference(ra, rb, "mean_abs_offset_m"), paired_difference(ra, rb, "autonomy_pct")
+        lines.append(f"| {a.upper()} − {b.upper()} | {off['n']} | {_difference(off, 'm', True)} | "
+                     f"{_difference(aut, 'points', False)} |")
+    return lines + [""]
+
+
 def _questions(ol, results, rho_off, rho_aut, n_pairs) -> list[str]:
     """The paper's claims as a table of fusion-vs-single-modality comparisons, then the verdicts."""
     lines = ["## The paper's questions, answered from these numbers", "",
@@ -222,6 +251,7 @@ def _questions(ol, results, rho_off, rho_aut, n_pairs) -> list[str]:
               f"{tally['offset'].count('better')}, further from it in {tally['offset'].count('worse')}, and cannot be told "
               f"apart in {n - tally['offset'].count('better') - tally['offset'].count('worse')}; open loop its RMSE is lower in "
               f"{sum(tally['rmse'])} of {len(tally['rmse'])}.", ""]
+    lines += _pooled(results)
     easy = [sc for sc in DEFAULT_SCENARIOS if "straight" in results and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
     if easy:
         lines += [f"Caveat: in {' and '.join(easy)} even the zero-steering policy keeps 100 % autonomy over these "
@@ -236,10 +266,22 @@ def _questions(ol, results, rho_off, rho_aut, n_pairs) -> list[str]:
               f"{'holds' if (a_cmb, -o_cmb) >= (a_dbl, -o_dbl) else 'does not hold'}.", "",
               f"**Does open-loop RMSE predict closed-loop driving?** Over {n_pairs} (model, condition) pairs, Spearman ρ "
               f"between open-loop RMSE and closed-loop mean abs offset is {_rho(rho_off)}, and between open-loop RMSE and "
-              f"autonomy {_rho(rho_aut)} (a perfect predictor would give +1 and −1). Codevilla et al. (2018, \"On offline "
+              f"autonomy {_rho(rho_aut)} (a perfect predictor would give +1 and −1). {_across_models(ol, results)} "
+              "Codevilla et al. (2018, \"On offline "
               "evaluation of vision-based driving models\") found offline error only weakly predictive of driving "
               "quality across models and conditions.", ""]
     return lines
+
+
+def _across_models(ol, results) -> str:
+    """Rank correlation over models alone: RMSE on the whole test split vs closed-loop scores
+    averaged over the conditions (the question a model-selection step asks)."""
+    models = [p for p in GEFU_POLICIES if (p, "all") in ol and p in results]
+    rmse = np.array([float(ol[(p, "all")]["rmse_deg"]) for p in models])
+    off = np.array([_cl_mean(results, p, "mean_abs_offset_m") for p in models])
+    aut = np.array([_cl_mean(results, p, "autonomy_pct") for p in models])
+    return (f"Across the {len(models)} models alone (RMSE on the whole test split, closed-loop scores averaged over the "
+            f"conditions), ρ = {_rho(spearman(rmse, off))} with offset and {_rho(spearman(rmse, aut))} with autonomy.")
 
 
 def _differences(ol, cache: Cache, profile_name: str) -> list[str]:

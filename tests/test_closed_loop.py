@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
-from gefu_sim.evaluation.closed_loop_metrics import aggregate, episode_metrics
+from gefu_sim.evaluation.closed_loop_metrics import aggregate, episode_metrics, paired_difference
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import train_policy
 from gefu_sim.policies.base import EnvControl, ExpertPolicy, StraightPolicy
@@ -51,6 +51,17 @@ def test_metrics_on_a_hand_made_trajectory():
     assert m["offroad"] == 1.0 and m["survival_s"] == 0.5 and m["completion_pct"] == pytest.approx(100 * 10 / 30)
     agg = aggregate([{"x": 1.0}, {"x": 3.0}])
     assert agg["x"]["mean"] == 2.0 and agg["x"]["lo"] == pytest.approx(2 - 12.706 * np.sqrt(2) / np.sqrt(2))
+
+
+def test_paired_difference_matches_episodes_by_road():
+    road = {("day", 100): 0.0, ("day", 101): 5.0, ("night", 100): 10.0}  # shared difficulty
+    a = [{"scenario": sc, "seed": sd, "x": v + 1.0} for (sc, sd), v in road.items()]
+    b = [{"scenario": sc, "seed": sd, "x": v} for (sc, sd), v in reversed(road.items())]
+    b.append({"scenario": "fog", "seed": 100, "x": 99.0})  # no partner in a: left out
+    d = paired_difference(a, b, "x")
+    assert d["n"] == 3 and d["mean"] == pytest.approx(1.0) and d["hi"] - d["lo"] == pytest.approx(0.0)
+    unpaired = aggregate([{"x": r["x"]} for r in a])["x"]  # the roads' spread swamps the same 1.0 shift
+    assert unpaired["hi"] - unpaired["lo"] > 10
 
 
 def test_env_control_converts_wheel_angles_with_the_sign_convention():

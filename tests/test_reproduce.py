@@ -47,6 +47,11 @@ def study(tmp_path):
                                       "mean_abs_offset_m": _interval((r + shift.get(sc, 0)) / 100),
                                       "in_lane_pct": _interval(100.0)}
                                  for sc in DEFAULT_SCENARIOS}} for p, r in RMSE.items()}
+    road = {(sc, 100 + e): 0.05 * ((k * 7 + e * 3) % 5) for k, sc in enumerate(DEFAULT_SCENARIOS) for e in range(2)}
+    for p, r in RMSE.items():  # per episode: a road difficulty every policy shares; DBL also wobbles ±0.3 m
+        wobble = 0.3 if p == "dbl" else 0.0
+        results[p]["per_episode"] = [{"scenario": sc, "seed": sd, "mean_abs_offset_m": r / 100 + v + wobble * (-1) ** sd,
+                                      "autonomy_pct": 100.0 - r} for (sc, sd), v in road.items()]
     results["straight"] = {"intervals": {sc: {"autonomy_pct": _interval(100.0 if sc == "fog" else -50.0),
                                               "mean_abs_offset_m": _interval(2.0), "in_lane_pct": _interval(50.0)}
                                          for sc in DEFAULT_SCENARIOS}}
@@ -71,6 +76,10 @@ def test_report_answers_follow_the_numbers(study):
     assert "Caveat: in fog even the zero-steering" in text  # only where it kept 100 %
     assert "| night | CMB vs APS | 89.00 vs 69.00 — better | 0.11 vs 0.31 — better | 11.0 vs 31.0 — lower |" in text
     assert "Over these 8 comparisons fusion keeps the car closer to the lane centre in 8," in text
+    # Pooled over conditions, paired by road: a constant shift is certain, DBL's wobble is not.
+    assert "| CMB − APS | 16 | -0.20 [-0.20, -0.20] m — better | +20.0 [+20.0, +20.0] points — better |" in text
+    assert "| CMB − DBL | 16 | -0.10 [-0.27, +0.07] m — cannot tell |" in text
+    assert "Across the 6 models alone" in text and "ρ = +1.00 with offset and -1.00 with autonomy" in text
     assert "Results produced by commit `abc123`" in text
     assert "| cmb | 10.0 | 0.90 | 89.6 | 0.10 | 100.0 |" in text  # headline: closed loop averaged over conditions
     assert "| straight | – | – | -31.2 | 2.00 | 50.0 |" in text

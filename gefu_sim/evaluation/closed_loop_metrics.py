@@ -62,23 +62,34 @@ _T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 
          2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042]
 
 
+def mean_interval(values) -> dict[str, float]:
+    """{mean, lo, hi, n} of the finite values: the mean with a t-based 95 % interval (NaN
+    bounds for a single value, all NaN for none)."""
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {"mean": math.nan, "lo": math.nan, "hi": math.nan, "n": 0}
+    mean = float(values.mean())
+    if values.size > 1:
+        t = _T975[values.size - 2] if values.size - 1 <= len(_T975) else 1.96
+        half = t * float(values.std(ddof=1)) / math.sqrt(values.size)
+    else:
+        half = math.nan
+    return {"mean": mean, "lo": mean - half, "hi": mean + half, "n": int(values.size)}
+
+
 def aggregate(episodes: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     """{metric: {mean, lo, hi, n}}: mean over episodes with a t-based 95 % interval."""
-    out = {}
-    for key in episodes[0]:
-        values = np.array([e[key] for e in episodes], float)
-        values = values[np.isfinite(values)]
-        if values.size == 0:
-            out[key] = {"mean": math.nan, "lo": math.nan, "hi": math.nan, "n": 0}
-            continue
-        mean = float(values.mean())
-        if values.size > 1:
-            t = _T975[min(values.size - 2, len(_T975) - 1)] if values.size - 1 <= 30 else 1.96
-            half = t * float(values.std(ddof=1)) / math.sqrt(values.size)
-        else:
-            half = math.nan
-        out[key] = {"mean": mean, "lo": mean - half, "hi": mean + half, "n": int(values.size)}
+    out = {key: mean_interval([e[key] for e in episodes]) for key in episodes[0]}
     for rate, flag in (("offroad_rate", "offroad"), ("crash_rate", "crash")):  # share of episodes with one
         if flag in out:
             out[rate] = out[flag]
     return out
+
+
+def paired_difference(rows_a: list[dict], rows_b: list[dict], key: str) -> dict[str, float]:
+    """Mean of a − b over the episodes both policies drove on the same road (same scenario and
+    seed), with its 95 % t-interval. Pairing removes the road-to-road and condition-to-condition
+    spread that both policies share, so pooled conditions can tell apart what one cannot."""
+    b = {(r["scenario"], r["seed"]): r[key] for r in rows_b}
+    return mean_interval([r[key] - b[(r["scenario"], r["seed"])] for r in rows_a if (r["scenario"], r["seed"]) in b])
