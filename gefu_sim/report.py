@@ -1,7 +1,8 @@
 """results/README.md: the study written up as a short paper, every sentence built from the
 stage outputs (open-loop metrics.csv/table_ii.md, closed-loop json, compare.md, timings).
 
-Section order: summary → setup → open loop → closed loop → the paper's questions →
+Section order: summary → setup → open loop → closed loop → transfer to highway-env's tracks →
+the paper's questions →
 differences from the paper → reproduction (command, commit, machine, compute time) → index.
 """
 
@@ -16,7 +17,7 @@ import numpy as np
 from gefu_sim.data.cache import Cache
 from gefu_sim.data.protocol import SLOW, TEST
 from gefu_sim.env.scenario import load_scenario
-from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, INTERVENTION_OFFSET_M
+from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, INTERVENTION_OFFSET_M, TRACK_SCENARIOS
 from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S, paired_difference
 from gefu_sim.models.checkpoint import git_commit
 from gefu_sim.models.profiles import get_profile
@@ -214,10 +215,36 @@ def _pooled(results) -> list[str]:
              "policies share (some roads and conditions are harder for everyone):", "",
              "| comparison | pairs | Δ mean abs offset | Δ autonomy |", "|---|---|---|---|"]
     for a, b in pairs:
-        ra, rb = results[a]["per_episode"], results[b]["per_episode"]
+        ra, rb = ([r for r in results[p]["per_episode"] if r["scenario"] in DEFAULT_SCENARIOS] for p in (a, b))
         off, aut = paired_difference(ra, rb, "mean_abs_offset_m"), paired_difference(ra, rb, "autonomy_pct")
         lines.append(f"| {a.upper()} − {b.upper()} | {off['n']} | {_difference(off, 'm', True)} | "
                      f"{_difference(aut, 'points', False)} |")
+    return lines + [""]
+
+
+def _tracks(results, results_dir: Path) -> list[str]:
+    """Transfer to highway-env's racetrack and lane-keeping road, where no training data came from."""
+    tracks = [t for t in TRACK_SCENARIOS if any(t in r.get("intervals", {}) for r in results.values())]
+    if not tracks:
+        return []
+    names = [p for p in GEFU_POLICIES + OTHER_POLICIES if p in results and all(t in results[p]["intervals"] for t in tracks)]
+    lines = ["## Transfer to highway-env's own tracks", "",
+             f"The same policies on {' and '.join(f'`{t}`' for t in tracks)} ({EPISODES} episodes × {SECONDS:g} s, seeds "
+             f"{SEED}, {SEED + 1}, …): roads with other curvature and scenery than the recordings, so these scores "
+             "measure transfer, and they are kept out of the averages above.", "",
+             "| policy | " + " | ".join(f"{t} autonomy (%) | {t} mean abs offset (m)" for t in tracks) + " |",
+             "|---|" + "---|---|" * len(tracks)]
+    for p in names:
+        lines.append(f"| {p} | " + " | ".join(f"{_cl(results, p, t, 'autonomy_pct')['mean']:.1f} | "
+                                                f"{_cl(results, p, t, 'mean_abs_offset_m')['mean']:.2f}" for t in tracks) + " |")
+    if "straight" in results:
+        for t in tracks:
+            floor = _cl(results, "straight", t, "autonomy_pct")["mean"]
+            above = [p.upper() for p in GEFU_POLICIES if p in names and _cl(results, p, t, "autonomy_pct")["mean"] > floor]
+            lines += ["", f"On `{t}` {len(above)} of the {sum(p in names for p in GEFU_POLICIES)} GEFU-style models keep "
+                      f"more autonomy than not steering at all ({floor:.0f} %)" + (f": {', '.join(above)}." if above else ".")]
+    if (results_dir / "closed_loop" / "compare_tracks.png").exists():
+        lines += ["", "![closed-loop comparison on the tracks](closed_loop/compare_tracks.png)"]
     return lines + [""]
 
 
@@ -336,13 +363,15 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
     lines += _setup(cache, profile_name, results)
     lines += _open_loop(ol, cache, open_dir)
     lines += _closed_loop(results_dir)
+    lines += _tracks(results, results_dir)
     lines += _questions(ol, results, rho_off, rho_aut, len(xs))
     lines += _differences(ol, cache, profile_name)
     lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits)
     lines += ["## Index", "",
               f"- Open loop: `open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, predictions_*.csv, fig2_sequence.png, "
               "fig3_wrong_direction.png)",
-              "- Closed loop: `closed_loop/<policy>.{csv,json,md}`, `compare.md`, `compare.png`; SB3 training curves "
+              "- Closed loop: `closed_loop/<policy>.{csv,json,md}`, `compare.md`, `compare.png`, `compare_tracks.{md,png}`; "
+              "SB3 training curves "
               "`closed_loop/sb3_ppo_*_curve.{csv,png}`; rollout videos `closed_loop/videos/<policy>_<scenario>.mp4`",
               "- Compute time per stage: `timings.json`; benchmarks: `bench/*.json`", ""]
     path = results_dir / "README.md"

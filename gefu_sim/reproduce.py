@@ -2,11 +2,11 @@
 
 Stages: sim recordings → cache → train APS, DVS, CMB, DBL, Maqueda, PilotNet → SB3 baselines →
 open-loop evaluation on the cache's test split → closed-loop evaluation of every policy over
-all conditions → comparison → results/README.md (written by gefu_sim.report). Recordings are
-cached by file, the cache by the fingerprint of its sources and protocol, checkpoints by the
-data fingerprint and profile in their metadata, evaluations by the fingerprint of the policies
-and settings, so a rerun redoes only what changed and an interrupted run resumes where it
-stopped. Stage wall times go to results/timings.json.
+all conditions and highway-env's two tracks → comparison → results/README.md (written by
+gefu_sim.report). Recordings are cached by file, the cache by the fingerprint of its sources
+and protocol, checkpoints by the data fingerprint and profile in their metadata, evaluations
+by the fingerprint of the policies and settings, so a rerun redoes only what changed and an
+interrupted run resumes where it stopped. Stage wall times go to results/timings.json.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 
 from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.data.cache import Cache
-from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, evaluate_closed_loop
+from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, TRACK_SCENARIOS, evaluate_closed_loop
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.pipeline import REPO_ROOT, closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
@@ -31,6 +31,7 @@ RESULTS = REPO_ROOT / "results"
 GEFU_POLICIES = ("aps", "dvs", "cmb", "dbl", "maqueda", "pilotnet")
 OTHER_POLICIES = ("expert", "straight", "sb3_ppo_state", "sb3_ppo_dvs")
 EPISODES, SECONDS, SEED = 2, 15.0, EVALUATION_SEED
+CLOSED_LOOP_SCENARIOS = DEFAULT_SCENARIOS + TRACK_SCENARIOS
 
 
 def _log(msg: str) -> None:
@@ -137,13 +138,13 @@ def closed_loop_stage(profile_name: str, clock: StageClock) -> dict[str, dict]:
     results = {}
     for name in GEFU_POLICIES + OTHER_POLICIES:
         spec = load_policy_spec(name)
-        fp = closed_loop_fingerprint(policy_fingerprint(spec, profile_name), DEFAULT_SCENARIOS, EPISODES, SECONDS, SEED)
+        fp = closed_loop_fingerprint(policy_fingerprint(spec, profile_name), CLOSED_LOOP_SCENARIOS, EPISODES, SECONDS, SEED)
         path = out_dir / f"{name}.json"
         if path.exists() and json.loads(path.read_text()).get("fingerprint") == fp:
             _log(f"closed loop {name}: up to date")
         else:
             _log(f"closed loop {name}")
-            clock.run(f"closed loop {name}", evaluate_closed_loop, make_policy(spec, profile_name), DEFAULT_SCENARIOS,
+            clock.run(f"closed loop {name}", evaluate_closed_loop, make_policy(spec, profile_name), CLOSED_LOOP_SCENARIOS,
                       EPISODES, SEED, SECONDS, out_dir=out_dir, fingerprint=fp)
         results[name] = json.loads(path.read_text())
     return results
@@ -164,7 +165,9 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
     train_stage(profile_name, cache_path, clock)
     open_dir = open_loop_stage(profile_name, cache_path, clock)
     results = closed_loop_stage(profile_name, clock)
-    compare(list(GEFU_POLICIES + OTHER_POLICIES), RESULTS / "closed_loop")
+    names = list(GEFU_POLICIES + OTHER_POLICIES)
+    compare(names, RESULTS / "closed_loop", DEFAULT_SCENARIOS)  # separate figures: the tracks' autonomy
+    compare(names, RESULTS / "closed_loop", TRACK_SCENARIOS, stem="compare_tracks")  # scale is another
     path = write_report(profile_name, cache_path, open_dir, results, time.perf_counter() - t0, command, clock.stages,
                         machine_line(), RESULTS, stage_commits(profile_name, clock))
     _log(f"wrote {path}")

@@ -9,7 +9,7 @@ import pytest
 
 from gefu_sim.data.cache import build_cache
 from gefu_sim.data.protocol import ProtocolConfig
-from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS
+from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, TRACK_SCENARIOS
 from gefu_sim.report import write_report
 from gefu_sim.reproduce import StageClock
 
@@ -52,9 +52,13 @@ def study(tmp_path):
         wobble = 0.3 if p == "dbl" else 0.0
         results[p]["per_episode"] = [{"scenario": sc, "seed": sd, "mean_abs_offset_m": r / 100 + v + wobble * (-1) ** sd,
                                       "autonomy_pct": 100.0 - r} for (sc, sd), v in road.items()]
-    results["straight"] = {"intervals": {sc: {"autonomy_pct": _interval(100.0 if sc == "fog" else -50.0),
+    for p in RMSE:  # the tracks: only APS beats not steering on them (and they stay out of the averages)
+        for t in TRACK_SCENARIOS:
+            results[p]["intervals"][t] = {"autonomy_pct": _interval(-50.0 if p == "aps" else -300.0),
+                                          "mean_abs_offset_m": _interval(0.5), "in_lane_pct": _interval(90.0)}
+    results["straight"] = {"intervals": {sc: {"autonomy_pct": _interval(100.0 if sc == "fog" else -200.0 if sc in TRACK_SCENARIOS else -50.0),
                                               "mean_abs_offset_m": _interval(2.0), "in_lane_pct": _interval(50.0)}
-                                         for sc in DEFAULT_SCENARIOS}}
+                                         for sc in DEFAULT_SCENARIOS + TRACK_SCENARIOS}}
     clock = StageClock(tmp_path / "timings.json", "quick")
     clock.record("data", 120.0)
     clock.record("train dbl", 600.0)
@@ -80,6 +84,8 @@ def test_report_answers_follow_the_numbers(study):
     assert "| CMB − APS | 16 | -0.20 [-0.20, -0.20] m — better | +20.0 [+20.0, +20.0] points — better |" in text
     assert "| CMB − DBL | 16 | -0.10 [-0.27, +0.07] m — cannot tell |" in text
     assert "Across the 6 models alone" in text and "ρ = +1.00 with offset and -1.00 with autonomy" in text
+    assert "| aps | -50.0 | 0.50 | -50.0 | 0.50 |" in text  # transfer table: racetrack, lane_keeping
+    assert "On `racetrack` 1 of the 6 GEFU-style models keep more autonomy than not steering at all (-200 %): APS." in text
     assert "Results produced by commit `abc123`" in text
     assert "| cmb | 10.0 | 0.90 | 89.6 | 0.10 | 100.0 |" in text  # headline: closed loop averaged over conditions
     assert "| straight | – | – | -31.2 | 2.00 | 50.0 |" in text

@@ -25,6 +25,9 @@ from gefu_sim.media import colour_events, gray_to_rgb, hstack_panels, label, wri
 from gefu_sim.policies.base import EnvControl, Policy
 
 DEFAULT_SCENARIOS = ("day", "dusk", "night", "tunnel", "glare", "fog", "stop_and_go", "fast")
+# highway-env's own tracks: tighter curves (radii down to 15 m) and no training data from them,
+# so they test what the country-road conditions cannot — transfer.
+TRACK_SCENARIOS = ("racetrack", "lane_keeping")
 INTERVENTION_OFFSET_M = 1.0
 VIDEO_SECONDS = 10.0  # rollout videos: the first 10 s of the first episode, at half resolution
 VIDEO_SCALE = 0.5

@@ -24,14 +24,16 @@ def load_results(names: list[str], out_dir: Path) -> dict[str, dict]:
     return results
 
 
-def compare(names: list[str], out_dir: Path) -> dict:
+def compare(names: list[str], out_dir: Path, scenarios=None, stem: str = "compare") -> dict:
+    """out_dir/<stem>.md (table) and <stem>.png (bars with 95 % intervals) of the named
+    policies' results over `scenarios` (default: those in the first policy's results)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     results = load_results(names, out_dir)
-    scenarios = list(next(iter(results.values()))["intervals"])
+    scenarios = list(scenarios or next(iter(results.values()))["intervals"])
     lines = ["| scenario | metric | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
     for s in scenarios:
         for key, title in METRICS:
@@ -42,8 +44,8 @@ def compare(names: list[str], out_dir: Path) -> dict:
                                                                         if np.isfinite(m["lo"]) else ""))
             lines.append(f"| {s} | {title} | " + " | ".join(cells) + " |")
     table = "\n".join(lines)
-    md = out_dir / "compare.md"
-    tmp = md.with_name(".compare.md.partial")
+    md = out_dir / f"{stem}.md"
+    tmp = md.with_name(f".{stem}.md.partial")
     tmp.write_text("# Closed-loop comparison\n\nMean over episodes ± half-width of the 95 % t-interval.\n\n" + table + "\n")
     os.replace(tmp, md)
 
@@ -61,8 +63,8 @@ def compare(names: list[str], out_dir: Path) -> dict:
     axes[0].legend(ncol=len(names), fontsize=7, loc="lower right")
     axes[-1].set_xticks(x, scenarios)
     fig.tight_layout()
-    png = out_dir / "compare.png"
-    tmp_png = png.with_name(".compare.partial.png")
+    png = out_dir / f"{stem}.png"
+    tmp_png = png.with_name(f".{stem}.partial.png")
     fig.savefig(tmp_png, dpi=90)
     plt.close(fig)
     os.replace(tmp_png, png)
