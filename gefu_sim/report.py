@@ -2,8 +2,8 @@
 stage outputs (open-loop metrics.csv/table_ii.md, closed-loop json, compare.md, timings).
 
 Section order: summary → setup → open loop → closed loop → transfer to highway-env's tracks →
-the paper's questions →
-differences from the paper → reproduction (command, commit, machine, compute time) → index.
+the paper's questions → differences from the paper → reproduction (command, commit, machine,
+compute time) → index.
 """
 
 from __future__ import annotations
@@ -241,7 +241,8 @@ def _tracks(results, results_dir: Path) -> list[str]:
         for t in tracks:
             floor = _cl(results, "straight", t, "autonomy_pct")["mean"]
             above = [p.upper() for p in GEFU_POLICIES if p in names and _cl(results, p, t, "autonomy_pct")["mean"] > floor]
-            lines += ["", f"On `{t}` {len(above)} of the {sum(p in names for p in GEFU_POLICIES)} GEFU-style models keep "
+            verb = "keeps" if len(above) == 1 else "keep"
+            lines += ["", f"On `{t}` {len(above)} of the {sum(p in names for p in GEFU_POLICIES)} GEFU-style models {verb} "
                       f"more autonomy than not steering at all ({floor:.0f} %)" + (f": {', '.join(above)}." if above else ".")]
     if (results_dir / "closed_loop" / "compare_tracks.png").exists():
         lines += ["", "![closed-loop comparison on the tracks](closed_loop/compare_tracks.png)"]

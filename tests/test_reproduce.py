@@ -85,7 +85,7 @@ def test_report_answers_follow_the_numbers(study):
     assert "| CMB − DBL | 16 | -0.10 [-0.27, +0.07] m — cannot tell |" in text
     assert "Across the 6 models alone" in text and "ρ = +1.00 with offset and -1.00 with autonomy" in text
     assert "| aps | -50.0 | 0.50 | -50.0 | 0.50 |" in text  # transfer table: racetrack, lane_keeping
-    assert "On `racetrack` 1 of the 6 GEFU-style models keep more autonomy than not steering at all (-200 %): APS." in text
+    assert "On `racetrack` 1 of the 6 GEFU-style models keeps more autonomy than not steering at all (-200 %): APS." in text
     assert "Results produced by commit `abc123`" in text
     assert "| cmb | 10.0 | 0.90 | 89.6 | 0.10 | 100.0 |" in text  # headline: closed loop averaged over conditions
     assert "| straight | – | – | -31.2 | 2.00 | 50.0 |" in text
