@@ -7,11 +7,17 @@ import tomllib
 from pathlib import Path
 from typing import Any, TypeVar
 
+from gefu_sim.errors import UserError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
-    """A config file or table is invalid; the message names where and how to fix it."""
+class ConfigError(UserError, ValueError):
+    """A config file, table or value is invalid; the message names where and how to fix it.
+
+    A UserError (the CLI reports it in one line, exit 2) and a ValueError (callers that
+    validate a value and re-raise keep working).
+    """
 
 
 def load_toml(path: Path) -> dict[str, Any]:
@@ -24,12 +30,20 @@ def load_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
 
 
-def display_path(path: Path, root: Path) -> str:
-    """How a config file is named in messages: relative to the repository when inside it."""
+def load_json(path: Path, fix: str) -> Any:
+    """The JSON value in `path`; a missing, empty or corrupt file is one ConfigError naming it and `fix`."""
+    import json
+
     try:
-        return str(path.relative_to(root))
-    except ValueError:
-        return str(path)
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found; {fix}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: unreadable ({exc}); {fix}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({'empty file' if not text.strip() else exc}); {fix}") from None
 
 
 def from_table(cls: type[T], table: Any, where: str) -> T:
@@ -55,6 +69,6 @@ def from_table(cls: type[T], table: Any, where: str) -> T:
 
 
 def require(condition: bool, key: str, value: Any, rule: str) -> None:
-    """Raise ValueError naming the key, its value and the allowed range unless condition holds."""
+    """Raise ConfigError naming the key, its value and the allowed range unless condition holds."""
     if not condition:
-        raise ValueError(f"{key} = {value!r} is invalid: must be {rule}")
+        raise ConfigError(f"{key} = {value!r} is invalid: must be {rule}")

@@ -19,6 +19,8 @@ DEFAULT_STEERING_RATIO = 16.0
 RECORDING_SEED = 0
 EVALUATION_SEED = 100
 
+MAX_EPISODE_S = 3600.0  # the longest episode an env accepts; the CLI checks --seconds against it
+
 
 def wheel_deg_from_highway_rad(steering_rad, ratio: float = DEFAULT_STEERING_RATIO):
     """highway-env road-wheel angle (rad, + = right) → steering-wheel angle (deg, + = left)."""

@@ -1,14 +1,17 @@
-"""Pictures and videos: event-frame colouring and atomic GIF/MP4 writing."""
+"""Pictures and videos: event-frame colouring and atomic GIF / H.264 MP4 writing."""
 
 from __future__ import annotations
 
-import os
-import tempfile
+import math
+from fractions import Fraction
 from pathlib import Path
 from typing import Iterable
 
 import cv2
 import numpy as np
+
+from gefu_sim.atomic import atomic_path
+from gefu_sim.config import ConfigError
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
@@ -47,64 +50,69 @@ def hstack_panels(panels: list[np.ndarray], height: int) -> np.ndarray:
 def check_video_path(path: str | Path) -> Path:
     path = Path(path)
     if path.suffix.lower() not in VIDEO_SUFFIXES:
-        raise ValueError(f"output {path} must end in {' or '.join(VIDEO_SUFFIXES)}")
+        raise ConfigError(f"output {path} must end in {' or '.join(VIDEO_SUFFIXES)}")
     return path
 
 
 def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float) -> int:
-    """Write RGB uint8 frames to .mp4 (OpenCV, mp4v) or .gif (Pillow), atomically.
+    """Write RGB uint8 frames to .mp4 (H.264, yuv420p: plays in browsers) or .gif, atomically.
 
     The file appears under its name only once complete. Returns the number of frames.
     """
     path = check_video_path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=path.suffix, dir=path.parent, prefix=f".{path.stem}.")
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; the result should read like any file
-    try:
-        n = _write_gif(tmp, frames, fps) if path.suffix.lower() == ".gif" else _write_mp4(tmp, frames, fps)
-        os.replace(tmp, path)
-        return n
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    if not (math.isfinite(fps) and fps > 0):
+        raise ConfigError(f"video frame rate {fps!r} must be a finite number > 0")
+    with atomic_path(path) as tmp:
+        return _write_gif(tmp, frames, fps) if path.suffix.lower() == ".gif" else _write_mp4(tmp, frames, fps)
 
 
-def _write_mp4(tmp: str, frames: Iterable[np.ndarray], fps: float) -> int:
-    writer = None
+def _write_mp4(tmp: Path, frames: Iterable[np.ndarray], fps: float) -> int:
+    """H.264 through PyAV, whose wheel ships FFmpeg with libx264 (OpenCV's wheels only offer
+    mp4v, which browsers and GitHub do not play). H.264 with yuv420p needs even sides: odd
+    ones lose their last row or column."""
+    import av
+
     n = 0
-    try:
+    with av.open(str(tmp), mode="w", format="mp4") as container:
+        stream = None
         for frame in frames:
-            if writer is None:
+            if stream is None:
                 h, w = frame.shape[:2]
-                writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w - w % 2, h - h % 2))
-                if not writer.isOpened():
-                    raise RuntimeError("OpenCV could not open an mp4 writer")
-            writer.write(cv2.cvtColor(frame[: h - h % 2, : w - w % 2], cv2.COLOR_RGB2BGR))
+                h, w = h - h % 2, w - w % 2
+                if h == 0 or w == 0:
+                    raise ConfigError(f"video frames of {frame.shape[1]}×{frame.shape[0]} px are too small for H.264")
+                stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+                stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+                stream.options = {"crf": "28", "preset": "veryfast"}  # small files; rollouts are previews
+            picture = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame[:h, :w]), format="rgb24")
+            container.mux(stream.encode(picture))
             n += 1
-    finally:
-        if writer is not None:
-            writer.release()
+        if stream is None:
+            raise ConfigError("no frames to write")
+        container.mux(stream.encode(None))  # flush the encoder's delayed frames
     return n
 
 
-def _write_gif(tmp: str, frames: Iterable[np.ndarray], fps: float) -> int:
+def _write_gif(tmp: Path, frames: Iterable[np.ndarray], fps: float) -> int:
     from PIL import Image  # Pillow comes with matplotlib
 
     images = [Image.fromarray(f) for f in frames]
     if not images:
-        raise ValueError("no frames to write")
+        raise ConfigError("no frames to write")
     images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
     return len(images)
 
 
+def video_codec(path: str | Path) -> str:
+    """The codec name of the first video stream of a file (e.g. "h264")."""
+    import av
+
+    with av.open(str(path)) as container:
+        return container.streams.video[0].codec_context.name
+
+
 def save_png(path: str | Path, rgb: np.ndarray) -> None:
     """Atomic PNG write of an RGB uint8 image."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise RuntimeError(f"could not write {path}")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+            raise RuntimeError(f"could not write {path}")

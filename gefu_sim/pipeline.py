@@ -16,15 +16,17 @@ from gefu_sim.data.collect import record_scenario
 from gefu_sim.data.protocol import ProtocolConfig
 from gefu_sim.data.reader import DataError
 from gefu_sim.errors import UserError
+from gefu_sim.paths import workspace
 from gefu_sim.policies.specs import PolicySpec
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 TRAIN_SCENARIOS = ("day", "dusk", "night", "tunnel", "glare", "fog", "stop_and_go", "fast")
 DATA_MINUTES = {"quick": 1.0, "paper": 10.0}
 
 
 def sim_dirs(profile: str) -> tuple[Path, Path]:
-    return REPO_ROOT / "data" / "sim" / profile, REPO_ROOT / "data" / "cache" / f"sim_{profile}.h5"
+    """Recordings folder and cache file of a profile, under the current folder."""
+    data = workspace() / "data"
+    return data / "sim" / profile, data / "cache" / f"sim_{profile}.h5"
 
 
 def build_commands(spec: PolicySpec, profile: str) -> str:
@@ -83,7 +85,7 @@ def ensure_checkpoint(spec: PolicySpec, profile: str | None = None, build: bool 
     if spec.type == "sb3":
         from gefu_sim.policies.sb3_train import train_baseline
 
-        train_baseline(spec.obs, path, curve_dir=REPO_ROOT / "results" / "closed_loop", progress=progress)
+        train_baseline(spec.obs, path, curve_dir=workspace() / "results" / "closed_loop", progress=progress)
         return path
     from gefu_sim.models.profiles import get_profile
     from gefu_sim.models.train import train_policy

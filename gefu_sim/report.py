@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gefu_sim.atomic import atomic_write_text
 from gefu_sim.data.cache import Cache
 from gefu_sim.data.protocol import SLOW, TEST
 from gefu_sim.env.scenario import load_scenario
@@ -376,7 +377,5 @@ def write_report(profile_name: str, cache_path: Path, open_dir: Path, results: d
               "`closed_loop/sb3_ppo_*_curve.{csv,png}`; rollout videos `closed_loop/videos/<policy>_<scenario>.mp4`",
               "- Compute time per stage: `timings.json`; benchmarks: `bench/*.json`", ""]
     path = results_dir / "README.md"
-    tmp = path.with_name(".README.md.partial")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, path)
+    atomic_write_text(path, "\n".join(lines))
     return path

@@ -23,11 +23,13 @@ from gefu_sim.data.cache import Cache
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, TRACK_SCENARIOS, evaluate_closed_loop
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
-from gefu_sim.pipeline import REPO_ROOT, closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
+from gefu_sim.atomic import atomic_write_text
+from gefu_sim.config import ConfigError, load_json
+from gefu_sim.paths import workspace
+from gefu_sim.pipeline import closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
 from gefu_sim.policies.base import make_policy
 from gefu_sim.policies.specs import load_policy_spec
 
-RESULTS = REPO_ROOT / "results"
 GEFU_POLICIES = ("aps", "dvs", "cmb", "dbl", "maqueda", "pilotnet")
 OTHER_POLICIES = ("expert", "straight", "sb3_ppo_state", "sb3_ppo_dvs")
 EPISODES, SECONDS, SEED = 2, 15.0, EVALUATION_SEED
@@ -38,13 +40,30 @@ def _log(msg: str) -> None:
     print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
+def results_dir() -> Path:
+    return workspace() / "results"
+
+
+def _cached_json(path: Path) -> dict | None:
+    """A stage's stored JSON, or None when it is missing or unreadable: a cache that cannot be
+    read is recomputed (and said so), never trusted and never a traceback."""
+    if not path.exists():
+        return None
+    try:
+        value = load_json(path, "it is recomputed")
+    except ConfigError as exc:
+        _log(str(exc))
+        return None
+    return value if isinstance(value, dict) else None
+
+
 class StageClock:
     """Wall time of every stage that did work, kept in results/timings.json across runs, so
     a rerun that finds most stages current still reports what the whole study cost."""
 
     def __init__(self, path: Path, profile_name: str) -> None:
         self.path = path
-        old = json.loads(path.read_text()) if path.exists() else {}
+        old = _cached_json(path) or {}
         same = old.get("profile") == profile_name
         self.stages: dict[str, float] = old.get("stages", {}) if same else {}
         self.commits: dict[str, str] = old.get("commits", {}) if same else {}  # the code each stage ran
@@ -53,11 +72,8 @@ class StageClock:
     def record(self, stage: str, seconds: float) -> None:
         self.stages[stage] = round(seconds, 1)
         self.commits[stage] = git_commit()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.partial")
-        tmp.write_text(json.dumps({"profile": self.profile_name, "machine": machine_line(), "stages": self.stages,
-                                   "commits": self.commits}, indent=1))
-        os.replace(tmp, self.path)
+        atomic_write_text(self.path, json.dumps({"profile": self.profile_name, "machine": machine_line(),
+                                                 "stages": self.stages, "commits": self.commits}, indent=1))
 
     def run(self, stage: str, fn, *args, **kwargs):
         t0 = time.perf_counter()
@@ -107,25 +123,24 @@ def train_stage(profile_name: str, cache_path: Path, clock: StageClock) -> None:
             _log(f"baseline {name}: up to date")
             continue
         _log(f"baseline {name}")
-        clock.run(f"train {name}", train_baseline, spec.obs, path, curve_dir=RESULTS / "closed_loop")
+        clock.run(f"train {name}", train_baseline, spec.obs, path, curve_dir=results_dir() / "closed_loop")
 
 
 def open_loop_stage(profile_name: str, cache_path: Path, clock: StageClock) -> Path:
     from gefu_sim.evaluation.open_loop import evaluate_offline
 
-    out = RESULTS / "open_loop" / cache_path.stem
+    out = results_dir() / "open_loop" / cache_path.stem
     stamp = {n: policy_fingerprint(load_policy_spec(n), profile_name) for n in GEFU_POLICIES}
     stamp_path, metrics = out / "stamp.json", out / "metrics.csv"
     # The stamp also holds the metrics file's hash: a metrics.csv replaced since (a checkout of
     # older results, say) no longer matches, and the stage runs again.
-    current = stamp_path.exists() and metrics.exists()
-    if current and json.loads(stamp_path.read_text()) == {**stamp, "metrics": _sha(metrics)}:
+    if metrics.exists() and _cached_json(stamp_path) == {**stamp, "metrics": _sha(metrics)}:
         _log("open loop: up to date")
         return out
     _log("open loop: " + ", ".join(GEFU_POLICIES))
     clock.run("open loop", evaluate_offline, [load_policy_spec(n) for n in GEFU_POLICIES], cache_path,
-              RESULTS / "open_loop", profile=profile_name)
-    stamp_path.write_text(json.dumps({**stamp, "metrics": _sha(metrics)}))
+              results_dir() / "open_loop", profile=profile_name)
+    atomic_write_text(stamp_path, json.dumps({**stamp, "metrics": _sha(metrics)}))
     return out
 
 
@@ -134,19 +149,19 @@ def _sha(path: Path) -> str:
 
 
 def closed_loop_stage(profile_name: str, clock: StageClock) -> dict[str, dict]:
-    out_dir = RESULTS / "closed_loop"
+    out_dir = results_dir() / "closed_loop"
     results = {}
     for name in GEFU_POLICIES + OTHER_POLICIES:
         spec = load_policy_spec(name)
         fp = closed_loop_fingerprint(policy_fingerprint(spec, profile_name), CLOSED_LOOP_SCENARIOS, EPISODES, SECONDS, SEED)
         path = out_dir / f"{name}.json"
-        if path.exists() and json.loads(path.read_text()).get("fingerprint") == fp:
+        if (_cached_json(path) or {}).get("fingerprint") == fp:
             _log(f"closed loop {name}: up to date")
         else:
             _log(f"closed loop {name}")
             clock.run(f"closed loop {name}", evaluate_closed_loop, make_policy(spec, profile_name), CLOSED_LOOP_SCENARIOS,
                       EPISODES, SEED, SECONDS, out_dir=out_dir, fingerprint=fp)
-        results[name] = json.loads(path.read_text())
+        results[name] = load_json(path, f"rerun `gefu-sim evaluate --policy {name}`")
     return results
 
 
@@ -155,7 +170,8 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
     from gefu_sim.report import write_report  # the report reads this module's study settings
 
     t0 = time.perf_counter()
-    clock = StageClock(RESULTS / "timings.json", profile_name)
+    results = results_dir()
+    clock = StageClock(results / "timings.json", profile_name)
     if sim_cache_is_current(profile_name):
         _log(f"data ({profile_name}): up to date")
         cache_path = sim_cache(profile_name)
@@ -164,11 +180,11 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
         cache_path = clock.run("data", sim_cache, profile_name)
     train_stage(profile_name, cache_path, clock)
     open_dir = open_loop_stage(profile_name, cache_path, clock)
-    results = closed_loop_stage(profile_name, clock)
+    closed = closed_loop_stage(profile_name, clock)
     names = list(GEFU_POLICIES + OTHER_POLICIES)
-    compare(names, RESULTS / "closed_loop", DEFAULT_SCENARIOS)  # separate figures: the tracks' autonomy
-    compare(names, RESULTS / "closed_loop", TRACK_SCENARIOS, stem="compare_tracks")  # scale is another
-    path = write_report(profile_name, cache_path, open_dir, results, time.perf_counter() - t0, command, clock.stages,
-                        machine_line(), RESULTS, stage_commits(profile_name, clock))
+    compare(names, results / "closed_loop", DEFAULT_SCENARIOS)  # separate figures: the tracks' autonomy
+    compare(names, results / "closed_loop", TRACK_SCENARIOS, stem="compare_tracks")  # scale is another
+    path = write_report(profile_name, cache_path, open_dir, closed, time.perf_counter() - t0, command, clock.stages,
+                        machine_line(), results, stage_commits(profile_name, clock))
     _log(f"wrote {path}")
     return path

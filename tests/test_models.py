@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -121,6 +122,26 @@ def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch
     assert not (tmp_path / "c.resume.safetensors").exists()
 
 
+def torchrun(script: Path, *args: str, timeout_s: float = 180) -> str:
+    """Run `script` on 2 gloo processes; a hang fails the test (after stopping every rank) instead of
+    blocking it. Returns stdout and stderr together."""
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script), *args]
+    proc = subprocess.Popen(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGTERM)  # torchrun's agent then stops the ranks (each in its own session)
+        try:
+            out, _ = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        pytest.fail(f"2-process training did not finish in {timeout_s} s (hung?):\n{out[-3000:]}")
+    assert proc.returncode == 0, out[-3000:]
+    return out
+
+
 def test_ddp_two_processes_match_one_on_the_same_global_batch(tiny_cache, tmp_path):
     script = tmp_path / "ddp_train.py"
     script.write_text(f"""
@@ -135,12 +156,57 @@ train_policy(spec, {str(tiny_cache)!r}, profile, Path(sys.argv[1]), progress=Fal
 """)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     subprocess.run([sys.executable, str(script), str(tmp_path / "one.safetensors")], check=True, env=env, timeout=300)
-    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script),
-                    str(tmp_path / "two.safetensors")], check=True, env=env, timeout=300, capture_output=True)
+    torchrun(script, str(tmp_path / "two.safetensors"))
     one, two = load_tensors(tmp_path / "one.safetensors"), load_tensors(tmp_path / "two.safetensors")
     for k in one:
         assert torch.allclose(one[k], two[k], atol=1e-4, rtol=1e-3), k
     assert json.loads((tmp_path / "two.json").read_text())["world_size"] == 2
+
+
+@pytest.mark.slow
+def test_ddp_resnet_ranks_stop_together_with_identical_weights(tiny_cache, tmp_path):
+    # A ResNet (BatchNorm) on 2 CPU processes, with validation rigged so the ranks' own shares
+    # disagree: epoch 1 looks bad on rank 0 only, epoch 2 far worse on rank 1 only. Deciding per
+    # rank, rank 1 would stop after epoch 2 (patience 1) while rank 0 went on and waited forever.
+    script = tmp_path / "ddp_resnet.py"
+    script.write_text(f"""
+import json, os, sys
+from pathlib import Path
+from safetensors.torch import save_file
+import gefu_sim.models.train as train_mod
+from gefu_sim.models.profiles import get_profile
+from gefu_sim.policies.specs import PolicySpec
+out, rank = Path(sys.argv[1]), int(os.environ["RANK"])
+real_evaluate, calls = train_mod._evaluate, []
+
+def rigged(model, loader, device, bf16):
+    calls.append(1)
+    # the weights this rank validates (and, on rank 0, saves)
+    save_file({{k: v.contiguous() for k, v in model.state_dict().items()}},
+              str(out / f"rank{{rank}}_epoch{{len(calls)}}.safetensors"))
+    p, y = real_evaluate(model, loader, device, bf16)
+    return p + {{(0, 1): 100.0, (1, 2): 1000.0}}.get((rank, len(calls)), 0.0), y
+
+train_mod._evaluate = rigged
+spec = PolicySpec(name="resnet", type="gefu", description="t", model="gefu", strategy="cmb")
+profile = get_profile("quick", **{ {**TINY, "backbone": "resnet18", "epochs": 3, "patience": 1,
+                                    "max_train_samples": 32}!r})
+summary = train_mod.train_policy(spec, {str(tiny_cache)!r}, profile, out / "ckpt.safetensors", progress=False,
+                                 resume=False)
+(out / f"rank{{rank}}.json").write_text(json.dumps(summary))
+""")
+    torchrun(script, str(tmp_path))
+    for rank in (0, 1):
+        assert json.loads((tmp_path / f"rank{rank}.json").read_text())["epochs"] == 2  # both stopped early
+    for epoch in (1, 2):
+        r0, r1 = (load_tensors(tmp_path / f"rank{r}_epoch{epoch}.safetensors") for r in (0, 1))
+        assert r0.keys() == r1.keys() and any(k.endswith("running_var") for k in r0)
+        for k in r0:  # parameters and BatchNorm buffers alike
+            assert torch.equal(r0[k], r1[k]), (epoch, k)
+    # The checkpoint is the best epoch, 1 (the agreed loss of epoch 2 is worse), as validated.
+    assert json.loads((tmp_path / "ckpt.json").read_text())["epoch"] == 1
+    saved, validated = load_tensors(tmp_path / "ckpt.safetensors"), load_tensors(tmp_path / "rank0_epoch1.safetensors")
+    assert saved.keys() == validated.keys() and all(torch.equal(saved[k], validated[k]) for k in saved)
 
 
 def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path):

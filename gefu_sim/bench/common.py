@@ -12,6 +12,8 @@ from typing import Callable
 
 import numpy as np
 
+from gefu_sim.atomic import atomic_write_text
+
 
 def median_seconds(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> float:
     """Median wall time of fn() over `repeats` runs after `warmup` runs."""
@@ -42,12 +44,8 @@ def pin_one_core() -> None:
 
 
 def write_results(name: str, rows: list[dict], out_dir: Path, extra: dict | None = None) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{name}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"benchmark": name, "machine": machine(), **(extra or {}), "rows": rows}, indent=2))
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(out_dir / f"{name}.json",
+                             json.dumps({"benchmark": name, "machine": machine(), **(extra or {}), "rows": rows}, indent=2))
 
 
 def print_table(rows: list[dict], columns: list[str]) -> None:

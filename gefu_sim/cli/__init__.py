@@ -16,11 +16,12 @@ import sys
 
 from gefu_sim import __version__
 from gefu_sim.cli import data, driving, models, sensors, study
+from gefu_sim.cli.common import Parser
 from gefu_sim.errors import UserError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="gefu-sim",
         description="Closed-loop and open-loop evaluation of GEFU event-camera steering models on highway-env.",
     )

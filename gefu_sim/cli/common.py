@@ -1,13 +1,46 @@
-"""What several command groups share: the repository root, spec/scenario lookup with
-one-line errors, duration parsing."""
+"""What several command groups share: a parser whose errors are one line, argument types
+that check ranges at parse time (before any work starts), spec/scenario lookup with one-line
+errors, duration parsing."""
 
 from __future__ import annotations
 
-from pathlib import Path
+import argparse
+import math
+import sys
+from typing import Callable
 
 from gefu_sim.errors import UserError
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+
+class Parser(argparse.ArgumentParser):
+    """argparse with the project's error rule: one line naming the problem and the fix, exit 2
+    (argparse's default prints the usage block first)."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: error: {message}; see `{self.prog} --help`", file=sys.stderr)
+        sys.exit(2)
+
+
+def number(kind: type = float, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           unit: str = "") -> Callable[[str], float]:
+    """An argparse type: a finite `kind` in [lo, hi] (or (lo, hi] with lo_open)."""
+    unit = f" {unit}" if unit else ""
+    rule = " and ".join(r for r in (
+        None if lo is None else f"{'>' if lo_open else '>='} {lo:g}{unit}",
+        None if hi is None else f"<= {hi:g}{unit}") if r)
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        ok = math.isfinite(value) and (lo is None or (value > lo if lo_open else value >= lo)) and (hi is None or value <= hi)
+        if not ok:
+            raise argparse.ArgumentTypeError(f"{text} is out of range: must be {rule}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
 
 
 def parse_window_ms(text: str) -> float:

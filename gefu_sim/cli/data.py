@@ -7,14 +7,13 @@ import json
 from pathlib import Path
 
 from gefu_sim.errors import UserError
-from gefu_sim.cli.common import parse_window_ms
+from gefu_sim.cli.common import number, parse_window_ms
+from gefu_sim.data.ddd17_format import DVS_SHAPE
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
     from gefu_sim.data.collect import collect
 
-    if args.minutes <= 0:
-        raise UserError(f"--minutes {args.minutes} must be > 0")
     try:
         results = collect([s for s in args.scenario.split(",") if s], args.minutes, Path(args.out), seed=args.seed,
                           noise_std=args.noise)
@@ -55,10 +54,10 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("collect", help="record expert drives (with DART noise) as DDD17-format raw recordings")
     p.add_argument("--scenario", required=True, help="comma-separated scenario names, e.g. day,night,tunnel")
-    p.add_argument("--minutes", type=float, default=1.0, help="per scenario (rounded up to 6.4 s signal chunks)")
+    p.add_argument("--minutes", type=number(float, 0, 24 * 60, lo_open=True, unit="min"), default=1.0, help="per scenario (rounded up to 6.4 s signal chunks)")
     p.add_argument("--out", default="data/sim", help="output folder (default data/sim)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--noise", type=float, default=0.15, help="std of the steering perturbation (normalised action)")
+    p.add_argument("--noise", type=number(float, 0, 1), default=0.15, help="std of the steering perturbation (normalised action)")
     p.set_defaults(func=_cmd_collect)
 
     p = sub.add_parser("dataset", help="build, inspect and draw DDD17 recordings, exports and caches")
@@ -66,8 +65,9 @@ def add_parsers(sub) -> None:
     b = dsub.add_parser("build", help="recordings (raw or export, files or folders) -> training cache")
     b.add_argument("sources", nargs="+")
     b.add_argument("--window", default="50ms", help="event window, e.g. 10ms, 25ms, 50ms, 100ms, 200ms")
-    b.add_argument("--lookahead-ms", type=float, default=0.0, help="label look-ahead (Maqueda et al. use ~300 ms)")
-    b.add_argument("--crop", type=int, default=200, help="centre crop side in pixels")
+    b.add_argument("--lookahead-ms", type=number(float, 0, 10_000, unit="ms"), default=0.0, help="label look-ahead (Maqueda et al. use ~300 ms)")
+    b.add_argument("--crop", type=number(int, 1, min(DVS_SHAPE)), default=200,
+                   help=f"centre crop side in pixels (at most the sensor's height, {min(DVS_SHAPE)})")
     b.add_argument("--rotate180", action="store_true", help="DDD20 Ford Focus recordings (camera upside down)")
     b.add_argument("--seed", type=int, default=0, help="balancing seed")
     b.add_argument("--out", required=True)
@@ -77,7 +77,7 @@ def add_parsers(sub) -> None:
     i.add_argument("--json", action="store_true")
     s = dsub.add_parser("show", help="draw the APS frame, event frame and signals at a time")
     s.add_argument("path")
-    s.add_argument("--at", type=float, required=True, help="seconds from the start")
+    s.add_argument("--at", type=number(float, 0), required=True, help="seconds from the start")
     s.add_argument("--out", required=True, help="PNG path")
     for q in (b, i, s):
         q.set_defaults(func=_cmd_dataset)

@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 
 from gefu_sim.errors import UserError
-from gefu_sim.cli.common import REPO_ROOT, load_spec, scenario_list
-from gefu_sim.conventions import EVALUATION_SEED
+from gefu_sim.cli.common import load_spec, number, scenario_list
+from gefu_sim.conventions import EVALUATION_SEED, MAX_EPISODE_S
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -18,10 +18,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     spec = load_spec(args.policy)
     scenarios = scenario_list(args.scenarios)
-    if args.episodes < 1 or (args.seconds is not None and args.seconds <= 0):
-        raise UserError("--episodes must be >= 1 and --seconds > 0")
     ensure_checkpoint(spec, args.profile, build=not args.no_build, progress=not args.json)
-    policy = make_policy(spec, args.profile)
+    policy = make_policy(spec, args.profile, trust_pickle=args.trust_pickle)
     fp = closed_loop_fingerprint(policy_fingerprint(spec, args.profile), scenarios, args.episodes, args.seconds, args.seed)
     result = evaluate_closed_loop(policy, scenarios, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
                                   n_envs=args.envs, out_dir=Path(args.out_dir), videos=not args.no_video,
@@ -65,16 +63,16 @@ def _cmd_policies(args: argparse.Namespace) -> int:
 
 def _cmd_baseline(args: argparse.Namespace) -> int:
     from gefu_sim.policies.sb3_train import train_baseline
-    from gefu_sim.policies.specs import PolicySpec
+    from gefu_sim.policies.specs import PolicySpec, policy_names
 
     if args.algo != "ppo":
         raise UserError(f"--algo {args.algo}: only ppo is implemented")
-    spec = load_spec(f"sb3_{args.algo}_{args.obs}") if (REPO_ROOT / "policies" / f"sb3_{args.algo}_{args.obs}.toml").exists() \
-        else PolicySpec(name=f"sb3_{args.algo}_{args.obs}", type="sb3", description="", obs=args.obs,
-                        checkpoint="checkpoints/{name}.zip")
+    name = f"sb3_{args.algo}_{args.obs}"
+    spec = load_spec(name) if name in policy_names() else PolicySpec(name=f"sb3_{args.algo}_{args.obs}", type="sb3", description="", obs=args.obs,
+                        checkpoint="checkpoints/{name}.safetensors")
     out = Path(args.out) if args.out else spec.checkpoint_path()
     summary = train_baseline(args.obs, out, scenario=args.scenario, max_timesteps=args.timesteps, seed=args.seed,
-                             curve_dir=REPO_ROOT / "results" / "closed_loop")
+                             curve_dir=Path("results") / "closed_loop")
     print(f"wrote {summary['out']} after {summary['timesteps']} steps; keeps the lane on {args.scenario}: "
           f"{summary['keeps_lane']}; curve in results/closed_loop/{out.stem}_curve.png")
     return 0
@@ -84,21 +82,24 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("evaluate", help="closed loop: a policy steers the car through the scenarios")
     p.add_argument("--policy", required=True, help="a name from `gefu-sim policies` or a .toml path")
     p.add_argument("--scenarios", default="day,dusk,night,tunnel,glare,fog,stop_and_go,fast")
-    p.add_argument("--episodes", type=int, default=2, help="per scenario, seeds S, S+1, ...")
-    p.add_argument("--seconds", type=float, default=15.0, help="episode length (default 15 s)")
+    p.add_argument("--episodes", type=number(int, 1), default=2, help="per scenario, seeds S, S+1, ...")
+    p.add_argument("--seconds", type=number(float, 0, MAX_EPISODE_S, lo_open=True, unit="s"), default=15.0,
+                   help="episode length (default 15 s)")
     p.add_argument("--seed", type=int, default=EVALUATION_SEED,
                    help=f"first episode's seed (default {EVALUATION_SEED}: recordings use 0, 1, … so these roads are unseen)")
-    p.add_argument("--envs", type=int, default=2, help="vectorised environments (processes)")
+    p.add_argument("--envs", type=number(int, 1, 64), default=2, help="vectorised environments (processes)")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
     p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing checkpoint")
     p.add_argument("--no-video", action="store_true")
-    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "closed_loop"))
+    p.add_argument("--trust-pickle", action="store_true",
+                   help="allow an SB3 .zip agent, which loads through pickle and can run code (only from a source you trust)")
+    p.add_argument("--out-dir", default="results/closed_loop")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("compare", help="side-by-side closed-loop table and plots of evaluated policies")
     p.add_argument("--policies", default="aps,dvs,cmb,dbl,expert,sb3_ppo_state,straight")
-    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "closed_loop"))
+    p.add_argument("--out-dir", default="results/closed_loop")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("policies", help="list the policy specs in policies/ and whether each is trained")
@@ -111,7 +112,7 @@ def add_parsers(sub) -> None:
     b.add_argument("--algo", default="ppo")
     b.add_argument("--obs", choices=["state", "aps", "dvs"], default="state")
     b.add_argument("--scenario", default="day")
-    b.add_argument("--timesteps", type=int, default=None, help="budget (default 200k for state, 20k for images)")
+    b.add_argument("--timesteps", type=number(int, 1), default=None, help="budget (default 200k for state, 20k for images)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", default=None)
     b.set_defaults(func=_cmd_baseline)

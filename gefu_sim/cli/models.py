@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from gefu_sim.cli.common import REPO_ROOT, load_spec
+from gefu_sim.cli.common import load_spec, number
 from gefu_sim.errors import UserError
 
 
@@ -64,8 +64,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--policy", required=True, help="a name from policies/ (aps, dvs, cmb, dbl, maqueda, pilotnet)")
     p.add_argument("--data", required=True, help="a cache built by `gefu-sim dataset build`")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="default: the spec's profile")
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--epochs", type=number(int, 1), default=None)
+    p.add_argument("--batch-size", type=number(int, 1), default=None)
     p.add_argument("--bf16", choices=["auto", "on", "off"], default=None)
     p.add_argument("--weights", default=None, help="ImageNet ResNet weights (.pth or .safetensors) to start from")
     p.add_argument("--out", default=None, help="checkpoint path (default: the spec's)")
@@ -78,7 +78,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--policy", required=True, help="one policy or a comma-separated list (aps,dvs,cmb,dbl,...)")
     p.add_argument("--data", required=True, help="a cache, or raw/export recordings (files or folders)")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
-    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "open_loop"))
-    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% intervals")
+    p.add_argument("--out-dir", default="results/open_loop")
+    p.add_argument("--bootstrap", type=number(int, 0), default=1000, help="bootstrap resamples for the 95%% intervals")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate_offline)

@@ -6,8 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
+from gefu_sim.cli.common import number
+from gefu_sim.conventions import MAX_EPISODE_S
 from gefu_sim.errors import UserError
-from gefu_sim.cli.common import REPO_ROOT
 
 
 def _cmd_events(args: argparse.Namespace) -> int:
@@ -79,13 +80,13 @@ def add_parsers(sub) -> None:
     p.add_argument("source", help="video file (.mp4, .avi, ...) or folder of images, in display (sRGB) encoding")
     p.add_argument("--out", required=True, help="output .mp4 or .gif: grayscale | ON/OFF event frame")
     p.add_argument("--preset", default="davis346", help="DVS preset: ideal or davis346 (default)")
-    p.add_argument("--fps", type=float, default=None, help="frame rate of a folder of images (default 30) or to override the video's")
+    p.add_argument("--fps", type=number(float, 0, 10_000, lo_open=True), default=None, help="frame rate of a folder of images (default 30) or to override the video's")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_events)
 
     p = sub.add_parser("demo", help="sensor demo, a still of every scenario and a night video (results/media/)")
-    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "media"))
+    p.add_argument("--out-dir", default="results/media")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_demo)
 
@@ -95,7 +96,7 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("render", help="drive a scenario with the expert and write APS | DVS | top-down")
     p.add_argument("--scenario", default="day", help="a name from `gefu-sim scenarios` or a .toml path")
-    p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--seconds", type=number(float, 0, MAX_EPISODE_S, lo_open=True, unit="s"), default=10.0)
     p.add_argument("--out", required=True, help=".gif or .mp4 video, or .png for one still at the end")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_render)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gefu_sim.cli.common import REPO_ROOT
+from gefu_sim.cli.common import number
+
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -35,6 +36,6 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
     p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data", "models", "closed_loop"])
-    p.add_argument("--out-dir", default=str(REPO_ROOT / "results" / "bench"))
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--out-dir", default="results/bench")
+    p.add_argument("--repeats", type=number(int, 1), default=5)
     p.set_defaults(func=_cmd_bench)

@@ -28,6 +28,7 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
+from gefu_sim.atomic import atomic_path
 from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN, LabelScaling, ProtocolConfig, balance, split_codes
 from gefu_sim.data.reader import DataError, ExportRecording, RawRecording, detect_format, open_h5
 from gefu_sim.sensors.inputs import EventScaling, EventStatsAccumulator, crop
@@ -109,14 +110,12 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
     paths = expand_sources(sources)
     kinds = [_validate(p, rotate180) for p in paths]  # every source checked before any work
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial")
     rng = np.random.default_rng(cfg.seed)
     conditions: list[str] = []
     stats = EventStatsAccumulator()
     n_events = 0
     train_labels = []
-    try:
+    with atomic_path(out) as tmp:
         with h5py.File(tmp, "w") as h5:
             samples = _Samples(h5, crop_px)
             for rec_index, (path, kind) in enumerate(zip(tqdm(paths, desc="dataset build", unit="recording",
@@ -145,11 +144,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
                        "train": int(np.sum(split == TRAIN)), "test": int(np.sum(split == TEST)),
                        "dropped": int(np.sum(split == DROPPED)), "test_slow": int(np.sum(split == SLOW)),
                        "recordings": len(paths)}
-        os.replace(tmp, out)
-        return summary
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    return summary
 
 
 def _validate(path: Path, rotate180: bool) -> str:

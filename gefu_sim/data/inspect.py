@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gefu_sim.atomic import atomic_path
 from gefu_sim.data.cache import Cache
 from gefu_sim.data.ddd17_format import FRAME, POLARITY
 from gefu_sim.data.protocol import SPLIT_NAMES
@@ -143,9 +144,7 @@ def show(path: str | Path, at_s: float, out: str | Path, window_ms: float = 50.0
     ax3.set_xlim(max(0.0, t_s - 10), t_s + 10)
     fig.suptitle(str(path.name))
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp.png")
-    fig.savefig(tmp, dpi=80)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=80)
     plt.close(fig)
-    tmp.replace(out)
     return out

@@ -29,6 +29,7 @@ from gefu_sim.data.ddd17_format import (
 )
 from gefu_sim.errors import UserError
 from gefu_sim.sensors.events import EVENT_DTYPE, make_events
+from gefu_sim.config import ConfigError
 
 READ_ROWS = 1024  # dvs rows per read (8 chunks)
 OFFSET_MEMORY = 256  # packets over which the host − device offset minimum is taken
@@ -216,7 +217,7 @@ class RawRecording:
         """Consecutive windows [t, t + window_us) in device time, from the first event (or
         t_start_us), with their events and the APS frames that ended inside them."""
         if window_us <= 0:
-            raise ValueError(f"window must be > 0 µs, got {window_us}")
+            raise ConfigError(f"window must be > 0 µs, got {window_us}")
         pending: list[np.ndarray] = []
         frames: list = []
         start = t_start_us
@@ -241,7 +242,7 @@ class RawRecording:
         """Like iter_windows, but each window's events arrive already binned into (2, H, W)
         ON/OFF counts: the fast path for building caches (no per-event structs)."""
         if window_us <= 0:
-            raise ValueError(f"window must be > 0 µs, got {window_us}")
+            raise ConfigError(f"window must be > 0 µs, got {window_us}")
         h, w = DVS_SHAPE
         n_px = h * w
         pending: list[np.ndarray] = []

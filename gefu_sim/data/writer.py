@@ -9,6 +9,7 @@ recordings so that none is dropped). Everything is written to a temporary file a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from gefu_sim.atomic import atomic_path
 from gefu_sim.data.ddd17_format import (
     BLOCK_ROWS,
     CHUNK_ROWS,
@@ -48,8 +50,9 @@ class RawWriter:
     def __init__(self, path: str | Path, host_origin_us: int = 1_500_000_000_000_000, device_origin_us: int = 5_000_000,
                  latency_us: int = 2000, extra: dict | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.name}.partial")
+        # The file is written under a unique temporary name and published by close().
+        self._publish = contextlib.ExitStack()
+        self._tmp = self._publish.enter_context(atomic_path(self.path))
         self.h5 = h5py.File(self._tmp, "w")
         self.host_origin_us, self.device_origin_us, self.latency_us = host_origin_us, device_origin_us, latency_us
         self._rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -161,7 +164,7 @@ class RawWriter:
             for key, values in self._extra_datasets.items():
                 grp.create_dataset(key, data=values)
         self.h5.close()
-        os.replace(self._tmp, self.path)
+        self._publish.close()  # fsync and rename
         return {"path": str(self.path), "events": self.n_events, "frames": self.n_frames, "rows": size,
                 "signal_samples_dropped": max(dropped.values()) if dropped else 0}
 
@@ -169,8 +172,8 @@ class RawWriter:
         try:
             self.h5.close()
         finally:
-            if self._tmp.exists():
-                self._tmp.unlink()
+            aborted = RuntimeError(f"recording {self.path} aborted")
+            self._publish.__exit__(type(aborted), aborted, None)  # removes the temporary file
 
     def __enter__(self) -> "RawWriter":
         return self

@@ -22,7 +22,7 @@ from gymnasium import spaces
 from highway_env.envs.lane_keeping_env import LaneKeepingEnv
 from highway_env.envs.racetrack_env import RacetrackEnv
 
-from gefu_sim.conventions import highway_rad_from_wheel_deg, kmh_from_mps, wheel_deg_from_highway_rad, wrap_angle
+from gefu_sim.conventions import MAX_EPISODE_S, highway_rad_from_wheel_deg, kmh_from_mps, wheel_deg_from_highway_rad, wrap_angle
 from gefu_sim.env.country_road import EGO_LANE, CountryRoadEnv
 from gefu_sim.env.expert import course_rad, expert_steering_rad, lane_curvature
 from gefu_sim.env.route import ReferenceRoute
@@ -35,6 +35,7 @@ from gefu_sim.render.topdown import TopdownRenderer
 from gefu_sim.render.world import generate_world, in_tunnel
 from gefu_sim.sensors import APSSensor, DVSEmulator, event_histogram
 from gefu_sim.sensors.events import EVENT_DTYPE
+from gefu_sim.config import ConfigError
 
 # Steering range (road-wheel rad) per task: about 1.5× what its tightest curve needs.
 STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}
@@ -60,16 +61,16 @@ class GefuDrivingEnv(gym.Env):
         episode_s overrides the scenario's episode length."""
         self.scenario = load_scenario(scenario)
         if episode_s is not None:
-            if not 0 < episode_s <= 3600:
-                raise ValueError(f"episode_s must be in (0, 3600], got {episode_s}")
+            if not 0 < episode_s <= MAX_EPISODE_S:
+                raise ConfigError(f"episode_s must be in (0, {MAX_EPISODE_S:g}] s, got {episode_s}")
             self.scenario = dataclasses.replace(self.scenario, episode_s=float(episode_s))
         self.sensors = sensors
         self.intervention_offset_m = intervention_offset_m
         self.task = task or self.scenario.task
         if self.task not in STEERING_RANGE_RAD:
-            raise ValueError(f"unknown task {self.task!r}; choose one of {', '.join(STEERING_RANGE_RAD)}")
+            raise ConfigError(f"unknown task {self.task!r}; choose one of {', '.join(STEERING_RANGE_RAD)}")
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.return_events = return_events
         self.max_steer_rad = STEERING_RANGE_RAD[self.task]

@@ -17,6 +17,7 @@ import numpy as np
 
 from gefu_sim.conventions import wrap_angle
 from gefu_sim.env.route import ReferenceRoute
+from gefu_sim.config import ConfigError
 
 OMEGA_RAD_S = 1.6
 ZETA = 0.9
@@ -57,7 +58,7 @@ class NoiseInjector:
 
     def __init__(self, std: float, time_constant_s: float = 1.0, seed: int = 0) -> None:
         if std < 0 or time_constant_s <= 0:
-            raise ValueError(f"noise std must be >= 0 and time constant > 0, got {std}, {time_constant_s}")
+            raise ConfigError(f"noise std must be >= 0 and time constant > 0, got {std}, {time_constant_s}")
         self.std = std
         self.tau = time_constant_s
         self.rng = np.random.default_rng(seed)

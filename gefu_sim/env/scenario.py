@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gefu_sim.config import ConfigError, display_path, from_table, load_toml, require
+from gefu_sim.config import ConfigError, from_table, load_toml, require
+from gefu_sim.paths import find_spec, shown_path, spec_names
 from gefu_sim.render.camera import CameraConfig
 from gefu_sim.render.lighting import LightingConfig
 from gefu_sim.sensors.aps import APSConfig
 from gefu_sim.sensors.dvs_config import DVSConfig
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "envs"
 TASKS = ("country_road", "racetrack", "lane_keeping")
 
 
@@ -172,17 +172,15 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
 
 
 def scenario_names() -> list[str]:
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    return spec_names("envs")
 
 
 def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
-    """A Scenario from a name in envs/ (e.g. "night") or a path to a .toml file."""
+    """A Scenario from a name (./envs/NAME.toml, else the packaged one, e.g. "night") or a .toml path."""
     if isinstance(name_or_path, Scenario):
         return name_or_path
     text = str(name_or_path)
-    path = Path(text)
-    if not text.endswith(".toml"):
-        path = SCENARIO_DIR / f"{text}.toml"
-        if not path.exists():
-            raise ConfigError(f"unknown scenario {text!r}; choose one of {', '.join(scenario_names())} or pass a .toml path")
-    return parse_scenario(load_toml(path), display_path(path, SCENARIO_DIR.parent))
+    path = Path(text) if text.endswith(".toml") else find_spec("envs", text)
+    if path is None:
+        raise ConfigError(f"unknown scenario {text!r}; choose one of {', '.join(scenario_names())} or pass a .toml path")
+    return parse_scenario(load_toml(path), shown_path(path))

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from gefu_sim.atomic import atomic_write_text
 from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.env.driving import STEERING_RANGE_RAD
 from gefu_sim.env.registration import make_env
@@ -132,13 +133,6 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
     return result
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def format_table(result: dict) -> str:
     cols = [("autonomy_pct", "autonomy %"), ("mean_abs_offset_m", "mean abs offset m"), ("rms_offset_m", "RMS off m"),
             ("sdlp_m", "SDLP m"), ("in_lane_pct", "in lane %"), ("lane_departures_per_km", "departures/km"),
@@ -160,10 +154,10 @@ def write_reports(result: dict, out_dir: Path) -> None:
     name = result["policy"]
     rows = result["per_episode"]
     keys = list(rows[0].keys())
-    _atomic_text(out_dir / f"{name}.csv", ",".join(keys) + "\n" + "\n".join(
+    atomic_write_text(out_dir / f"{name}.csv", ",".join(keys) + "\n" + "\n".join(
         ",".join(f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k]) for k in keys) for r in rows) + "\n")
-    _atomic_text(out_dir / f"{name}.json", json.dumps(result, indent=1, default=float))
+    atomic_write_text(out_dir / f"{name}.json", json.dumps(result, indent=1, default=float))
     md = (f"# Closed loop: {name}\n\n{result['episodes']} episodes of {result['seconds']} s per scenario, seeds from "
           f"{result['seed']}; interventions at |offset| > {result['intervention_offset_m']} m (re-centred, episode goes "
           f"on); ± = half-width of the 95 % t-interval over episodes.\n\n{format_table(result)}\n")
-    _atomic_text(out_dir / f"{name}.md", md)
+    atomic_write_text(out_dir / f"{name}.md", md)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from gefu_sim.atomic import atomic_path, atomic_write_text
+from gefu_sim.config import load_json
 from gefu_sim.errors import UserError
 
 METRICS = (("autonomy_pct", "autonomy (%)"), ("mean_abs_offset_m", "mean abs offset (m)"),
@@ -20,7 +21,7 @@ def load_results(names: list[str], out_dir: Path) -> dict[str, dict]:
         path = out_dir / f"{name}.json"
         if not path.exists():
             raise UserError(f"no closed-loop results for {name} ({path}); run `gefu-sim evaluate --policy {name}` first")
-        results[name] = json.loads(path.read_text())
+        results[name] = load_json(path, f"rerun `gefu-sim evaluate --policy {name}` to rewrite it")
     return results
 
 
@@ -45,9 +46,8 @@ def compare(names: list[str], out_dir: Path, scenarios=None, stem: str = "compar
             lines.append(f"| {s} | {title} | " + " | ".join(cells) + " |")
     table = "\n".join(lines)
     md = out_dir / f"{stem}.md"
-    tmp = md.with_name(f".{stem}.md.partial")
-    tmp.write_text("# Closed-loop comparison\n\nMean over episodes ± half-width of the 95 % t-interval.\n\n" + table + "\n")
-    os.replace(tmp, md)
+    atomic_write_text(md, "# Closed-loop comparison\n\nMean over episodes ± half-width of the 95 % t-interval.\n\n"
+                      + table + "\n")
 
     fig, axes = plt.subplots(len(METRICS), 1, figsize=(max(8, 1.4 * len(scenarios) * len(names) / 3), 2.4 * len(METRICS)),
                              sharex=True)
@@ -64,8 +64,7 @@ def compare(names: list[str], out_dir: Path, scenarios=None, stem: str = "compar
     axes[-1].set_xticks(x, scenarios)
     fig.tight_layout()
     png = out_dir / f"{stem}.png"
-    tmp_png = png.with_name(f".{stem}.partial.png")
-    fig.savefig(tmp_png, dpi=90)
+    with atomic_path(png) as tmp_png:
+        fig.savefig(tmp_png, dpi=90)
     plt.close(fig)
-    os.replace(tmp_png, png)
     return {"table": table, "md": str(md), "png": str(png)}

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gefu_sim.atomic import atomic_path
 from gefu_sim.data.cache import Cache
 from gefu_sim.evaluation.metrics import DIRECTION_MIN_DEG
 
@@ -28,10 +29,9 @@ def load_predictions(out: Path) -> dict[str, dict[str, np.ndarray]]:
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    tmp = path.with_name(f".{path.stem}.partial.png")
-    fig.savefig(tmp, dpi=90)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def figure_sequence(out: Path, cache: Cache, n: int = 200) -> Path | None:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from gefu_sim.atomic import atomic_open, atomic_write_text
 from gefu_sim.data.cache import Cache, build_cache, expand_sources, fingerprint
 from gefu_sim.data.protocol import TEST, ProtocolConfig
 from gefu_sim.data.reader import detect_format, open_h5
@@ -70,13 +71,10 @@ def predict_split(model: GefuModel, cache: Cache, split: int = TEST, batch: int 
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_open(path, newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         w.writerows(rows)
-    os.replace(tmp, path)
 
 
 def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path = Path("results/open_loop"),
@@ -151,6 +149,4 @@ def _write_metrics(out: Path, results: dict, models: dict) -> None:
     lines += ["", "Brackets: bootstrap 95 % intervals. Per-condition rows are in metrics.csv. The paper's numbers are "
               "DDD17 results copied from its Table II for orientation; ours come from this repository's code on the data "
               "named above, so the two are not directly comparable."]
-    tmp = out / ".table_ii.md.partial"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, out / "table_ii.md")
+    atomic_write_text(out / "table_ii.md", "\n".join(lines) + "\n")

@@ -16,6 +16,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
+from gefu_sim.atomic import atomic_path, atomic_write_text
 from gefu_sim.errors import UserError
 from gefu_sim.models.networks import build_model
 
@@ -39,15 +40,10 @@ def git_commit(root: Path = Path(__file__).resolve().parents[2]) -> str:
 
 def save_tensors(path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
     """Atomic write of tensors + metadata (header) and the .json sidecar."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
     contiguous = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
-    save_file(contiguous, str(tmp), metadata={"gefu": json.dumps(meta)})
-    os.replace(tmp, path)
-    side = path.with_suffix(".json")
-    tmp_side = side.with_name(f".{side.name}.partial")
-    tmp_side.write_text(json.dumps(meta, indent=2))
-    os.replace(tmp_side, side)
+    with atomic_path(path) as tmp:
+        save_file(contiguous, str(tmp), metadata={"gefu": json.dumps(meta)})
+    atomic_write_text(path.with_suffix(".json"), json.dumps(meta, indent=2))
 
 
 def read_meta(path: str | Path) -> dict:

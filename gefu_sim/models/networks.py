@@ -15,6 +15,8 @@ import torch
 import torchvision
 from torch import nn
 
+from gefu_sim.config import ConfigError
+
 BACKBONES = ("resnet18", "resnet34", "resnet50")
 ARCHITECTURES = ("gefu1", "gefu2", "pilotnet")
 HEAD_UNITS = 1024
@@ -43,7 +45,7 @@ def load_imagenet_weights(model: nn.Module, path: str | Path) -> None:
 def resnet_trunk(name: str, imagenet_weights: str | Path | None = None) -> tuple[nn.Module, int]:
     """A torchvision ResNet without its classifier; returns (module → pooled features, width)."""
     if name not in BACKBONES:
-        raise ValueError(f"unknown backbone {name!r}; choose one of {', '.join(BACKBONES)}")
+        raise ConfigError(f"unknown backbone {name!r}; choose one of {', '.join(BACKBONES)}")
     net = getattr(torchvision.models, name)(weights=None)
     if imagenet_weights:
         load_imagenet_weights(net, imagenet_weights)
@@ -101,14 +103,14 @@ def build_model(architecture: str, backbone: str, imagenet_weights: str | Path |
         return GEFU2(backbone, imagenet_weights)
     if architecture == "pilotnet":
         return PilotNet()
-    raise ValueError(f"unknown architecture {architecture!r}; choose one of {', '.join(ARCHITECTURES)}")
+    raise ConfigError(f"unknown architecture {architecture!r}; choose one of {', '.join(ARCHITECTURES)}")
 
 
 def architecture_for(strategy: str, model: str = "gefu") -> str:
     """The network a policy's (model, input strategy) pair needs."""
     if model == "pilotnet":
         if strategy != "aps":
-            raise ValueError(f"PilotNet takes the grayscale image (strategy aps), not {strategy!r}")
+            raise ConfigError(f"PilotNet takes the grayscale image (strategy aps), not {strategy!r}")
         return "pilotnet"
     return "gefu2" if strategy == "dbl" else "gefu1"
 

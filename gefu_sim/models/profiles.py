@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from gefu_sim.config import require
+from gefu_sim.config import ConfigError, require
 
 
 @dataclass(frozen=True)
@@ -43,5 +43,5 @@ PROFILES = {
 
 def get_profile(name: str, **overrides) -> TrainProfile:
     if name not in PROFILES:
-        raise ValueError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")
+        raise ConfigError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")
     return dataclasses.replace(PROFILES[name], **overrides) if overrides else PROFILES[name]

@@ -8,8 +8,15 @@ progress bar and a per-epoch CSV log (TensorBoard too when it is installed).
 
 Multi-process: `torchrun --nproc_per_node=N -m gefu_sim.cli train ...` runs DistributedData-
 Parallel (gloo on CPU, NCCL on GPU); each rank takes an equal share of every global batch, so
-the gradient equals the single-process one on the same global batch. BatchNorm statistics are
-per rank, except on GPU where SyncBatchNorm is used.
+the gradient equals the single-process one on the same global batch (exactly for PilotNet; for
+the ResNets on CPU, BatchNorm normalises each rank's share with that share's own statistics).
+On GPU BatchNorm is SyncBatchNorm. On CPU it cannot be (torch 2.14: DistributedDataParallel
+refuses SyncBatchNorm on CPU modules, "SyncBatchNorm layers only work with GPU modules", and
+its forward wants a GPU tensor), so after every epoch the BatchNorm running statistics are
+averaged over the ranks: every rank validates, and rank 0 saves, the same weights. Every
+decision that changes control flow (improved, early stop, where a resume starts) is taken from
+numbers gathered from all ranks and summed in rank order, so it is bit-identical on every rank
+and no rank can stop while another waits in a collective. Validation is split over the ranks.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from gefu_sim.atomic import atomic_write_text
 from gefu_sim.data.cache import Cache
 from gefu_sim.data.protocol import TRAIN, AugmentConfig
 from gefu_sim.data.torch_dataset import CacheDataset
@@ -79,6 +87,27 @@ class _Distributed:
         if self.active and dist.is_initialized():
             dist.destroy_process_group()
 
+    def gather(self, values: np.ndarray, device: torch.device) -> np.ndarray:
+        """(K,) values of this rank → (world, K) float64, row r from rank r; the same on every rank.
+
+        A gather rather than an all_reduce: the backend picks an all_reduce's summation order,
+        while a sum of the gathered rows in rank order is the same arithmetic on every rank.
+        """
+        local = torch.as_tensor(np.asarray(values, np.float64), device=device)
+        if not self.active:
+            return local.cpu().numpy()[None]
+        rows = [torch.empty_like(local) for _ in range(self.world)]
+        dist.all_gather(rows, local)  # NCCL needs `device` to be this rank's GPU
+        return torch.stack(rows).cpu().numpy()
+
+    def sum(self, values: np.ndarray, device: torch.device) -> np.ndarray:
+        """(K,) → (K,) float64 sum over ranks, bit-identical on every rank (see gather)."""
+        rows = self.gather(values, device)
+        total = rows[0].copy()
+        for row in rows[1:]:  # an explicit order: no reduction algorithm in between
+            total += row
+        return total
+
 
 def _rank_order(n_train: int, batch: int, seed: int, epoch: int, limit: int | None, rank: int, world: int):
     """This rank's sample positions for the epoch: an equal slice of every global batch."""
@@ -92,16 +121,38 @@ def _rank_order(n_train: int, batch: int, seed: int, epoch: int, limit: int | No
     return global_batches[:, rank::world].reshape(-1)
 
 
-def _evaluate(model, loader, device, bf16: bool) -> tuple[float, np.ndarray, np.ndarray]:
+def _evaluate(model, loader, device, bf16: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(predictions (N,), labels (N,)), normalised, on this rank's share of validation (N may be 0)."""
     model.eval()
-    preds, labels = [], []
+    preds, labels = [np.zeros(0, np.float32)], [np.zeros(0, np.float32)]
     with torch.no_grad(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
         for x, y in loader:
             x = x.to(device).contiguous(memory_format=torch.channels_last)
             preds.append(model(x).float().cpu().numpy()[:, 0])
             labels.append(y.numpy()[:, 0])
-    p, y = np.concatenate(preds), np.concatenate(labels)
-    return float(np.mean((p - y) ** 2)), p, y
+    return np.concatenate(preds), np.concatenate(labels)
+
+
+def _average_batchnorm_statistics(model: torch.nn.Module, ddp: _Distributed, device: torch.device) -> None:
+    """Replace every BatchNorm's running_mean, running_var and num_batches_tracked by their mean
+    over the ranks, in place. Each rank's running statistics have seen that rank's share of the
+    last batch (DistributedDataParallel broadcasts rank 0's buffers before each forward, not
+    after), so without this the ranks would validate different models and could disagree."""
+    if not ddp.active:
+        return
+    buffers = [b for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
+               for b in (m.running_mean, m.running_var, m.num_batches_tracked) if b is not None]
+    if not buffers:  # PilotNet
+        return
+    # float64 holds float32 statistics and int64 batch counts below 2**53 exactly.
+    flat = torch.cat([b.detach().double().flatten() for b in buffers]).cpu().numpy()
+    mean = ddp.sum(flat, device) / ddp.world
+    offset = 0
+    with torch.no_grad():
+        for b in buffers:
+            chunk = torch.from_numpy(mean[offset:offset + b.numel()]).view(b.shape)
+            b.copy_(chunk if b.is_floating_point() else chunk.round())
+            offset += b.numel()
 
 
 def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict, dict]:
@@ -172,17 +223,24 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                 start_epoch, best, bad_epochs = rmeta["next_epoch"], rmeta["best"], rmeta["bad_epochs"]
                 if ddp.rank == 0 and progress:
                     print(f"resuming {spec.name} at epoch {start_epoch + 1}")
+        # Ranks that resume from different epochs would wait on each other forever; all of them
+        # see the gathered rows, so all of them raise here together.
+        starts = ddp.gather(np.array([start_epoch, best, bad_epochs]), dev)
+        if not (starts == starts[0]).all():
+            raise ValueError(f"{resume_path}: the {ddp.world} processes would resume from different states "
+                             f"(epoch, best, bad epochs per rank: {starts.tolist()}); give them all the same file "
+                             "or start over with --no-resume")
         net = torch.nn.parallel.DistributedDataParallel(model) if ddp.active else model
 
         augment_cfg = AugmentConfig() if profile.augment else None
         train_ds = CacheDataset(cache, train_idx, spec_in, augment_cfg, seed=seed)
-        val_ds = CacheDataset(cache, val_idx, spec_in)
+        val_ds = CacheDataset(cache, val_idx[ddp.rank::ddp.world], spec_in)  # ranks split validation
         loader_args = {"num_workers": profile.num_workers, "persistent_workers": False}
         val_loader = DataLoader(val_ds, batch_size=64, **loader_args)
         tb = _tensorboard(log_path.parent / "tb" / checkpoint.stem) if ddp.rank == 0 else None
         if ddp.rank == 0 and start_epoch == 0:
             log_path.parent.mkdir(parents=True, exist_ok=True)
-            log_path.write_text("epoch,train_loss,val_loss,val_rmse_deg,lr,seconds,samples_per_s\n")
+            atomic_write_text(log_path, "epoch,train_loss,val_loss,val_rmse_deg,lr,seconds,samples_per_s\n")
         t_start = time.perf_counter()
         epoch = start_epoch
         for epoch in range(start_epoch, profile.epochs):
@@ -208,12 +266,19 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                 bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
             sched.step()
             seconds = time.perf_counter() - t0
-            val_loss, p, yv = _evaluate(model, val_loader, dev, bf16)
-            rmse_deg = float(np.sqrt(np.mean((cache.label_scaling.degrees(p) - cache.label_scaling.degrees(yv)) ** 2)))
+            _average_batchnorm_statistics(model, ddp, dev)
+            p, yv = _evaluate(model, val_loader, dev, bf16)
+            err_deg = cache.label_scaling.degrees(p) - cache.label_scaling.degrees(yv)
+            # One gather per epoch; every rank derives the same losses, hence the same decisions.
+            sse, sse_deg, n_val, train_sum, n_batches = ddp.sum(np.array([
+                np.sum((p.astype(np.float64) - yv) ** 2), np.sum(err_deg.astype(np.float64) ** 2), len(p),
+                np.sum(losses), len(losses)]), dev)
+            val_loss, train_loss = float(sse / n_val), float(train_sum / n_batches)
+            rmse_deg = math.sqrt(sse_deg / n_val)
             improved = val_loss < best - 1e-6
             best, bad_epochs = (val_loss, 0) if improved else (best, bad_epochs + 1)
             if ddp.rank == 0:
-                row = [epoch + 1, np.mean(losses), val_loss, rmse_deg, opt.param_groups[0]["lr"], seconds,
+                row = [epoch + 1, train_loss, val_loss, rmse_deg, opt.param_groups[0]["lr"], seconds,
                        len(order) * ddp.world / seconds]
                 with open(log_path, "a", newline="") as fh:
                     csv.writer(fh).writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
@@ -221,7 +286,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                     for name, value in zip(("train_loss", "val_loss", "val_rmse_deg"), row[1:4]):
                         tb.add_scalar(name, value, epoch + 1)
                 if progress:
-                    print(f"epoch {epoch + 1}: train {np.mean(losses):.4f}  val {val_loss:.4f}  "
+                    print(f"epoch {epoch + 1}: train {train_loss:.4f}  val {val_loss:.4f}  "
                           f"val RMSE {rmse_deg:.2f} deg  {row[-1]:.0f} samples/s" + ("  (best)" if improved else ""))
                 if improved:
                     save_checkpoint(checkpoint, model, {

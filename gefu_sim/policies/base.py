@@ -78,13 +78,24 @@ class GefuPolicy(Policy):
 
 
 class SB3Policy(Policy):
-    """A stable-baselines3 agent saved in SB3's own format, on state or on a sensor image."""
+    """A stable-baselines3 agent on state or on a sensor image, from gefu-sim's agent file
+    (safetensors + JSON, see sb3_io). An SB3 zip loads only with `trust_pickle=True`:
+    `PPO.load` unpickles, so a downloaded zip can run code."""
 
-    def __init__(self, name: str, path: Path, obs_kind: str) -> None:
-        from stable_baselines3 import PPO
+    def __init__(self, name: str, path: Path, obs_kind: str, trust_pickle: bool = False) -> None:
+        from gefu_sim.policies.sb3_io import is_sb3_zip, load_agent
 
         self.name, self.obs_kind = name, obs_kind
-        self.model = PPO.load(str(path), device="cpu")
+        if trust_pickle and is_sb3_zip(path):
+            import warnings
+
+            from stable_baselines3 import PPO
+
+            warnings.warn(f"{path}: loading an SB3 zip through pickle (--trust-pickle); it can run code, "
+                          f"so use it only when you trust its source", stacklevel=2)
+            self.model = PPO.load(str(path), device="cpu")
+        else:
+            self.model = load_agent(path, obs_kind)  # refuses a zip with the --trust-pickle hint
 
     def act(self, obs, infos):
         from gefu_sim.policies.sb3_obs import sb3_observation
@@ -94,7 +105,8 @@ class SB3Policy(Policy):
         return self._commit(np.asarray(actions, np.float32).reshape(-1, 1))
 
 
-def make_policy(spec: PolicySpec, profile: str | None = None) -> Policy:
+def make_policy(spec: PolicySpec, profile: str | None = None, trust_pickle: bool = False) -> Policy:
+    """The policy a spec names; `trust_pickle` lets an SB3 agent load from SB3's pickled zip."""
     if spec.type == "expert":
         return ExpertPolicy()
     if spec.type == "straight":
@@ -102,4 +114,4 @@ def make_policy(spec: PolicySpec, profile: str | None = None) -> Policy:
     path = spec.checkpoint_path(profile)
     if spec.type == "gefu":
         return GefuPolicy(spec.name, path, spec.strategy)
-    return SB3Policy(spec.name, path, spec.obs)
+    return SB3Policy(spec.name, path, spec.obs, trust_pickle=trust_pickle)

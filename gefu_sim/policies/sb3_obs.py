@@ -8,6 +8,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from gefu_sim.config import ConfigError
+
 STATE_DIM = 6  # lateral offset, heading error, curvature at 0/15/30 m, speed / 30
 IMAGE_SIDE = 84  # the Atari/SB3 CnnPolicy convention
 
@@ -30,7 +32,7 @@ class SB3Observation(gym.Wrapper):
     def __init__(self, env: gym.Env, kind: str) -> None:
         super().__init__(env)
         if kind not in ("state", "aps", "dvs"):
-            raise ValueError(f"obs must be state, aps or dvs, got {kind!r}")
+            raise ConfigError(f"obs must be state, aps or dvs, got {kind!r}")
         self.kind = kind
         self.observation_space = (spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32) if kind == "state"
                                   else spaces.Box(0, 255, (1, IMAGE_SIDE, IMAGE_SIDE), np.uint8))

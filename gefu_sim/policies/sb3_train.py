@@ -7,7 +7,8 @@ road. The state baseline sees privileged state (lateral offset, heading error, c
 ahead, speed) and runs without rendering; the image baselines use SB3's CnnPolicy on the
 84×84 APS or DVS frame. Training goes in chunks until the agent keeps the lane on `day`
 (one deterministic 20 s episode without leaving the road and mean |offset| < 0.5 m) or the
-step budget is spent; the training curve goes to CSV and PNG. Saved in SB3's own zip format.
+step budget is spent; the training curve goes to CSV and PNG. Saved as safetensors + JSON
+metadata (sb3_io), never SB3's pickled zip.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gefu_sim.atomic import atomic_open, atomic_path
+from gefu_sim.policies.sb3_io import SUFFIX, save_agent
 from gefu_sim.policies.sb3_obs import SB3Observation
 
 PPO_SETTINGS = dict(n_steps=128, batch_size=64, n_epochs=10, learning_rate=5e-4, gamma=0.9, verbose=0)
@@ -56,12 +59,24 @@ def lane_keeping_check(model, obs: str, scenario: str = "day", seeds=(123, 456),
 
 def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: int | None = None, chunk: int = 10_240,
                    n_envs: int = 2, seed: int = 0, curve_dir: Path | None = None, progress: bool = True) -> dict:
+    """Train PPO on `obs` (state|aps|dvs) until it keeps the lane or `max_timesteps` env steps
+    (None: 200k for state, 20k for images) are spent, in chunks of `chunk` steps; save it to
+    `out` (.safetensors, with its .json) and the curve to `curve_dir`."""
+    # Every argument is checked before an env process starts or a file is written: a bad
+    # budget used to save an untrained agent under the real name.
+    if obs not in ("state", "aps", "dvs"):
+        raise ValueError(f"--obs must be state, aps or dvs, got {obs!r}")
+    if max_timesteps is not None and max_timesteps <= 0:
+        raise ValueError(f"--timesteps must be > 0, got {max_timesteps}")
+    if chunk <= 0 or n_envs <= 0:
+        raise ValueError(f"chunk and n_envs must be > 0, got chunk={chunk}, n_envs={n_envs}")
+    if out.suffix != SUFFIX:
+        raise ValueError(f"--out {out}: the agent file must end in {SUFFIX} (SB3's .zip loads through pickle)")
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    if obs not in ("state", "aps", "dvs"):
-        raise ValueError(f"--obs must be state, aps or dvs, got {obs!r}")
-    max_timesteps = max_timesteps or (200_000 if obs == "state" else 20_480)
+    if max_timesteps is None:
+        max_timesteps = 200_000 if obs == "state" else 20_480
     episode_s = 20.0
     env = SubprocVecEnv([_make(obs, scenario, seed + i, episode_s) for i in range(n_envs)])
     policy = "MlpPolicy" if obs == "state" else "CnnPolicy"
@@ -86,10 +101,7 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
                 break
     finally:
         env.close()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.partial.zip")
-    model.save(str(tmp))
-    tmp.replace(out)
+    save_agent(model, out, obs)
     if curve_dir is not None:
         write_curve(curve, curve_dir, out.stem)
     return {"out": str(out), "timesteps": trained, "keeps_lane": not check.get("left_road", True)
@@ -102,8 +114,7 @@ def write_curve(curve: list[dict], out_dir: Path, name: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / f"{name}_curve.csv", "w", newline="") as fh:
+    with atomic_open(out_dir / f"{name}_curve.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(curve[0]))
         w.writeheader()
         w.writerows(curve)
@@ -113,5 +124,8 @@ def write_curve(curve: list[dict], out_dir: Path, name: str) -> None:
     ax.set_ylabel("mean episode reward")
     ax.set_title(f"{name}: PPO training curve")
     fig.tight_layout()
-    fig.savefig(out_dir / f"{name}_curve.png", dpi=90)
-    plt.close(fig)
+    try:
+        with atomic_path(out_dir / f"{name}_curve.png") as tmp:
+            fig.savefig(tmp, dpi=90, format="png")
+    finally:
+        plt.close(fig)

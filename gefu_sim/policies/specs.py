@@ -6,9 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from gefu_sim.config import ConfigError, display_path, from_table, load_toml, require
+from gefu_sim.config import ConfigError, from_table, load_toml, require
+from gefu_sim.paths import find_spec, shown_path, spec_names, workspace
 
-POLICY_DIR = Path(__file__).resolve().parents[2] / "policies"
 TYPES = ("gefu", "expert", "straight", "sb3")
 
 
@@ -20,7 +20,7 @@ class PolicySpec:
     model: str = "gefu"  # gefu (GEFU@1/@2 by strategy) | pilotnet
     strategy: str = "cmb"  # aps | dvs | cmb | dbl | maqueda
     profile: str = "quick"
-    checkpoint: str = "checkpoints/{name}_{profile}.safetensors"  # relative to the repository
+    checkpoint: str = "checkpoints/{name}_{profile}.safetensors"  # relative to the current folder
     data: str = "sim"  # "sim": gefu-sim's own recordings (built on demand), or a cache path
     algo: str = "ppo"  # sb3 only
     obs: str = "state"  # sb3 only: state | aps | dvs
@@ -38,21 +38,22 @@ class PolicySpec:
     def learned(self) -> bool:
         return self.type in ("gefu", "sb3")
 
-    def checkpoint_path(self, profile: str | None = None, root: Path = POLICY_DIR.parent) -> Path:
+    def checkpoint_path(self, profile: str | None = None, root: Path | None = None) -> Path:
+        """The checkpoint file; a relative spec path is taken from `root` (default: the current folder)."""
         path = Path(self.checkpoint.format(name=self.name, profile=profile or self.profile))
-        return path if path.is_absolute() else root / path
+        return path if path.is_absolute() else (root or workspace()) / path
 
 
 def policy_names() -> list[str]:
-    return sorted(p.stem for p in POLICY_DIR.glob("*.toml"))
+    return spec_names("policies")
 
 
 def load_policy_spec(name_or_path: str | Path) -> PolicySpec:
     text = str(name_or_path)
-    path = Path(text) if text.endswith(".toml") else POLICY_DIR / f"{text}.toml"
-    if not path.exists():
+    path = Path(text) if text.endswith(".toml") else find_spec("policies", text)
+    if path is None or not path.exists():
         raise ConfigError(f"unknown policy {text!r}; choose one of {', '.join(policy_names())} or pass a .toml path")
-    shown = display_path(path, POLICY_DIR.parent)
+    shown = shown_path(path)
     table = load_toml(path)
     table.setdefault("name", path.stem)
     return from_table(PolicySpec, {**table, "source": shown}, shown)

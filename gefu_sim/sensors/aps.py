@@ -19,6 +19,8 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
+from gefu_sim.config import ConfigError
+
 _RESPONSE_STEPS = 1 << 16
 
 @dataclass(frozen=True)
@@ -54,7 +56,7 @@ class APSConfig:
         }
         for name, ok in checks.items():
             if not ok:
-                raise ValueError(f"APSConfig.{name} = {getattr(self, name)!r} is out of range")
+                raise ConfigError(f"APSConfig.{name} = {getattr(self, name)!r} is out of range")
 
     @property
     def dynamic_range_db(self) -> float:
@@ -65,7 +67,7 @@ class APSConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {', '.join(sorted(known))}")
+            raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {', '.join(sorted(known))}")
         return cls(**values)
 
 

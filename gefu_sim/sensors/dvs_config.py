@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from gefu_sim.config import ConfigError
+
 RefractoryMode = Literal["drop"]
 
 
@@ -59,11 +61,11 @@ class DVSConfig:
         ):
             _require(name, getattr(self, name), lambda v: v >= 0, ">= 0")
         if not isinstance(self.refractory_us, int) or isinstance(self.refractory_us, bool) or self.refractory_us < 0:
-            raise ValueError(f"DVSConfig.refractory_us must be an integer >= 0 µs, got {self.refractory_us!r}")
+            raise ConfigError(f"DVSConfig.refractory_us must be an integer >= 0 µs, got {self.refractory_us!r}")
         if self.refractory_mode != "drop":
-            raise ValueError(f"DVSConfig.refractory_mode must be 'drop', got {self.refractory_mode!r}")
+            raise ConfigError(f"DVSConfig.refractory_mode must be 'drop', got {self.refractory_mode!r}")
         if self.min_threshold > min(self.pos_threshold, self.neg_threshold):
-            raise ValueError(
+            raise ConfigError(
                 f"DVSConfig.min_threshold ({self.min_threshold}) must not exceed the thresholds "
                 f"({self.pos_threshold}, {self.neg_threshold})"
             )
@@ -74,7 +76,7 @@ class DVSConfig:
         try:
             base = PRESETS[name]
         except KeyError:
-            raise ValueError(f"unknown DVS preset {name!r}; choose one of {sorted(PRESETS)}") from None
+            raise ConfigError(f"unknown DVS preset {name!r}; choose one of {sorted(PRESETS)}") from None
         return dataclasses.replace(base, **overrides) if overrides else base
 
     @classmethod
@@ -85,13 +87,13 @@ class DVSConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: preset, {', '.join(sorted(known))}")
+            raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: preset, {', '.join(sorted(known))}")
         return cls.preset(preset, **values)
 
 
 def _require(name: str, value: float, ok, rule: str) -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or not ok(value):
-        raise ValueError(f"DVSConfig.{name} must be a finite number {rule}, got {value!r}")
+        raise ConfigError(f"DVSConfig.{name} must be a finite number {rule}, got {value!r}")
 
 
 # Sources for "davis346" (README, DVS emulator section):

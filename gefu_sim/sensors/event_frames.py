@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gefu_sim.config import ConfigError
+
 
 def event_histogram(
     events: np.ndarray, width: int, height: int, t_start_us: int | None = None, t_end_us: int | None = None
@@ -45,7 +47,7 @@ def event_frames(
     the last window's end are dropped.
     """
     if window_us <= 0:
-        raise ValueError(f"window must be > 0 µs, got {window_us}")
+        raise ConfigError(f"window must be > 0 µs, got {window_us}")
     t = events["t"]
     start = int(t[0]) if t_start_us is None and len(t) else int(t_start_us or 0)
     end = int(t[-1]) if t_end_us is None and len(t) else int(t_end_us if t_end_us is not None else start)

@@ -18,6 +18,9 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from gefu_sim.atomic import atomic_write_text
+from gefu_sim.config import ConfigError
+
 STRATEGIES = ("aps", "dvs", "cmb", "dbl", "maqueda")
 Strategy = Literal["aps", "dvs", "cmb", "dbl", "maqueda"]
 
@@ -31,7 +34,7 @@ class EventScaling:
 
     def __post_init__(self) -> None:
         if not (self.on_sup > 0 and self.off_sup > 0):
-            raise ValueError(f"EventScaling sups must be > 0, got {self.on_sup}, {self.off_sup}")
+            raise ConfigError(f"EventScaling sups must be > 0, got {self.on_sup}, {self.off_sup}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -41,7 +44,7 @@ class EventScaling:
         return cls(on_sup=float(d["on_sup"]), off_sup=float(d["off_sup"]))
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2))
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=2))
 
     @classmethod
     def load(cls, path: str | Path) -> "EventScaling":
@@ -85,11 +88,11 @@ class InputSpec:
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
-            raise ValueError(f"unknown input strategy {self.strategy!r}; choose one of {', '.join(STRATEGIES)}")
+            raise ConfigError(f"unknown input strategy {self.strategy!r}; choose one of {', '.join(STRATEGIES)}")
         if self.crop_height <= 0 or self.crop_width <= 0 or (self.size is not None and self.size <= 0):
-            raise ValueError(f"crop and size must be positive, got {self.crop_height}×{self.crop_width}, {self.size}")
+            raise ConfigError(f"crop and size must be positive, got {self.crop_height}×{self.crop_width}, {self.size}")
         if self.crop_anchor not in ("center", "top"):
-            raise ValueError(f"crop_anchor must be 'center' or 'top', got {self.crop_anchor!r}")
+            raise ConfigError(f"crop_anchor must be 'center' or 'top', got {self.crop_anchor!r}")
 
     @property
     def channels(self) -> int:

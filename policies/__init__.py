@@ -1,0 +1,1 @@
+"""Policy specs (what `--policy NAME` means), installed as gefu_sim.specs_policies."""
