@@ -69,19 +69,56 @@ def sim_cache(profile: str, progress: bool = True) -> Path:
     return cache
 
 
+def expected_data_fingerprint(spec: PolicySpec, profile: str) -> str | None:
+    """The fingerprint of the data the spec trains on, today; None when that data is not here."""
+    if spec.data == "sim":
+        paths = _recording_paths(profile)
+        return fingerprint(paths, ProtocolConfig(), 200) if all(p.exists() for p in paths) else None
+    try:
+        return Cache(spec.data).fingerprint if Path(spec.data).exists() else None
+    except DataError:
+        return None
+
+
+def checkpoint_staleness(spec: PolicySpec, profile: str) -> str | None:
+    """Why the GEFU checkpoint of `spec` does not match what the spec asks for today, or None.
+
+    Compared with its metadata: the training data (the data fingerprint covers every source
+    file and the protocol; where the data is not on this machine, the recorded protocol is
+    compared instead). Training settings are not compared: a checkpoint trained with
+    `gefu-sim train --epochs N` is what its user asked for. A checkpoint of another model is
+    not stale but wrong, and loading it refuses (`load_checkpoint`): rebuilding would
+    overwrite a file the spec may have named by mistake."""
+    from gefu_sim.models.checkpoint import read_meta
+
+    meta = read_meta(spec.checkpoint_path(profile))
+    expected = expected_data_fingerprint(spec, profile)
+    if expected is not None and meta.get("data_fingerprint") != expected:
+        return f"it was trained on other data or an older protocol (data fingerprint {meta.get('data_fingerprint')}, today's {expected})"
+    if expected is None and "protocol" in meta and meta["protocol"] != ProtocolConfig().to_json():
+        return "it was trained with an older data protocol"
+    return None
+
+
 def ensure_checkpoint(spec: PolicySpec, profile: str | None = None, build: bool = True, progress: bool = True) -> Path | None:
-    """The policy's checkpoint, built with `profile` when missing (unless build=False:
-    then a UserError names the commands that build it). None for expert/straight."""
+    """The policy's checkpoint, built with `profile` when missing or stale (a GEFU checkpoint
+    whose metadata does not match the spec's model, profile or data: `checkpoint_staleness`).
+    With build=False a missing or stale checkpoint is a UserError naming the commands that
+    build it. None for expert/straight."""
     if not spec.learned:
         return None
     profile = profile or spec.profile
     path = spec.checkpoint_path(profile)
-    if path.exists():
+    stale = checkpoint_staleness(spec, profile) if path.exists() and spec.type == "gefu" else None
+    if path.exists() and stale is None:
         return path
+    state = "is missing" if stale is None else f"is stale: {stale}"
     if not build:
-        raise UserError(f"policy {spec.name}: checkpoint {path} is missing; build it with: {build_commands(spec, profile)}")
+        verb = "build" if stale is None else "rebuild"
+        raise UserError(f"policy {spec.name}: checkpoint {path} {state}; {verb} it with: {build_commands(spec, profile)} "
+                        f"(or drop --no-build)")
     if progress:
-        print(f"policy {spec.name}: checkpoint {path} is missing; building it ({profile} profile)")
+        print(f"policy {spec.name}: checkpoint {path} {state}; building it ({profile} profile)")
     if spec.type == "sb3":
         from gefu_sim.policies.sb3_train import train_baseline
 

@@ -181,14 +181,20 @@ def _open_loop(ol, cache: Cache, open_dir: Path) -> list[str]:
                     f"![Fig. 3: wrong-direction predictions](open_loop/{open_dir.name}/fig3_wrong_direction.png)", ""]
 
 
+# The rollout videos the report links: the only ones tracked in git (.gitignore lists the same
+# names; tests/test_packaging.py checks that the two agree). The rest stay in the ignored folder.
+REPORT_VIDEOS = ("dbl_night", "cmb_tunnel", "aps_glare", "straight_day")
+
+
 def _closed_loop(results_dir: Path) -> list[str]:
-    videos = sorted((results_dir / "closed_loop" / "videos").glob("*.mp4")) if (results_dir / "closed_loop" / "videos").is_dir() else []
-    picks = [v for v in videos if v.stem in ("dbl_night", "cmb_tunnel", "aps_glare", "straight_day")]
+    folder = results_dir / "closed_loop" / "videos"
+    videos = sorted(folder.glob("*.mp4")) if folder.is_dir() else []
+    picks = [v for v in videos if v.stem in REPORT_VIDEOS]
     return ["## Closed loop", "", (results_dir / "closed_loop" / "compare.md").read_text().split("\n", 3)[3].strip(), "",
             "![closed-loop comparison](closed_loop/compare.png)", "",
             "Rollout videos (APS with the policy's and the expert's steering | DVS | top-down), first 10 s of each "
             "policy's first episode per condition: " + (", ".join(f"[{v.stem}](closed_loop/videos/{v.name})" for v in picks)
-                                                         or "none") + f"; all {len(videos)} in `closed_loop/videos/`.", ""]
+                                                         or "none") + f"; all {len(videos)} are written to `closed_loop/videos/` (not tracked in git).", ""]
 
 
 FUSION_QUESTIONS = (("night", "aps"), ("glare", "aps"), ("tunnel", "aps"), ("stop_and_go", "dvs"))

@@ -19,14 +19,13 @@ import time
 from pathlib import Path
 
 from gefu_sim.conventions import EVALUATION_SEED
-from gefu_sim.data.cache import Cache
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, TRACK_SCENARIOS, evaluate_closed_loop
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.config import ConfigError, load_json
 from gefu_sim.paths import workspace
-from gefu_sim.pipeline import closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
+from gefu_sim.pipeline import checkpoint_staleness, closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
 from gefu_sim.policies.base import make_policy
 from gefu_sim.policies.specs import load_policy_spec
 
@@ -96,22 +95,17 @@ def machine_line() -> str:
     return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def _checkpoint_current(path: Path, cache: Cache, profile) -> bool:
-    if not path.exists():
-        return False
-    meta = read_meta(path)
-    return meta.get("data_fingerprint") == cache.fingerprint and meta.get("profile") == profile.to_dict()
-
-
 def train_stage(profile_name: str, cache_path: Path, clock: StageClock) -> None:
     from gefu_sim.models.train import train_policy
     from gefu_sim.policies.sb3_train import train_baseline
 
-    cache, profile = Cache(cache_path), get_profile(profile_name)
+    profile = get_profile(profile_name)
     for name in GEFU_POLICIES:
         spec = load_policy_spec(name)
         path = spec.checkpoint_path(profile_name)
-        if _checkpoint_current(path, cache, profile):
+        # The study also retrains when the profile's definition changed since.
+        if path.exists() and checkpoint_staleness(spec, profile_name) is None \
+                and read_meta(path).get("profile") == profile.to_dict():
             _log(f"train {name}: up to date ({path.name})")
             continue
         _log(f"train {name} ({profile_name})")

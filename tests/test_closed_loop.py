@@ -90,7 +90,8 @@ def test_evaluate_end_to_end_on_a_tiny_checkpoint(tiny_cache, tmp_path):  # noqa
     train_policy(PolicySpec(name="tiny", type="gefu", description="t", strategy="cmb"), tiny_cache,
                  get_profile("quick", **TINY), ckpt, progress=False)
     spec = tmp_path / "tiny.toml"
-    spec.write_text(f'type = "gefu"\ndescription = "tiny"\nstrategy = "cmb"\ncheckpoint = "{ckpt}"\n')
+    spec.write_text(f'type = "gefu"\ndescription = "tiny"\nstrategy = "cmb"\ncheckpoint = "{ckpt}"\n'
+                    f'data = "{tiny_cache}"\n')  # its own data: the freshness check compares fingerprints
     r = run_cli("evaluate", "--policy", str(spec), "--scenarios", "day,night", "--episodes", "2", "--seconds", "1.5",
                 "--envs", "2", "--out-dir", str(tmp_path / "cl"), "--json")
     assert r.returncode == 0, r.stderr[-3000:]
@@ -105,7 +106,8 @@ def test_evaluate_end_to_end_on_a_tiny_checkpoint(tiny_cache, tmp_path):  # noqa
     assert r.returncode == 0 and (tmp_path / "cl" / "compare.png").exists()
     # a spec whose strategy does not match its checkpoint
     wrong = tmp_path / "wrong.toml"
-    wrong.write_text(f'type = "gefu"\ndescription = "x"\nstrategy = "dvs"\ncheckpoint = "{ckpt}"\n')
+    wrong.write_text(f'type = "gefu"\ndescription = "x"\nstrategy = "dvs"\ncheckpoint = "{ckpt}"\n'
+                     f'data = "{tiny_cache}"\n')
     r = run_cli("evaluate", "--policy", str(wrong), "--scenarios", "day", "--episodes", "1", "--seconds", "1")
     assert r.returncode == 2 and "strategy is 'cmb' but 'dvs'" in r.stderr and "Traceback" not in r.stderr
 
@@ -135,7 +137,7 @@ from gefu_sim.policies.sb3_train import train_baseline
 from gefu_sim.policies.base import SB3Policy
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
 if __name__ == "__main__":
-    s = train_baseline("state", Path({str(tmp_path / 'ppo.zip')!r}), max_timesteps=512, chunk=512, n_envs=2,
+    s = train_baseline("state", Path({str(tmp_path / 'ppo.safetensors')!r}), max_timesteps=512, chunk=512, n_envs=2,
                        curve_dir=Path({str(tmp_path)!r}), progress=False)
     r = evaluate_closed_loop(SB3Policy("ppo", Path(s["out"]), "state"), ["day"], episodes=1, seconds=2, n_envs=1,
                              out_dir=None, progress=False)
@@ -145,7 +147,7 @@ if __name__ == "__main__":
     assert r.returncode == 0, r.stderr[-3000:]
     steps, elapsed = r.stdout.split()[-2:]
     assert int(steps) >= 512 and float(elapsed) == pytest.approx(2.0)
-    assert (tmp_path / "ppo.zip").exists() and (tmp_path / "ppo_curve.png").exists()
+    assert (tmp_path / "ppo.safetensors").exists() and (tmp_path / "ppo_curve.png").exists()
 
 
 def test_rank_correlation_matches_scipy():

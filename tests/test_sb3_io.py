@@ -13,7 +13,8 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from gefu_sim.models.checkpoint import CheckpointError, load_tensors, read_meta, save_tensors
+from gefu_sim.errors import CheckpointError
+from gefu_sim.models.checkpoint import load_tensors, read_meta, save_tensors
 from gefu_sim.policies.sb3_io import load_agent, save_agent, space_from_json, space_to_json
 from gefu_sim.policies.sb3_obs import IMAGE_SIDE, STATE_DIM
 

@@ -89,7 +89,7 @@ def add_parsers(sub) -> None:
                    help=f"first episode's seed (default {EVALUATION_SEED}: recordings use 0, 1, … so these roads are unseen)")
     p.add_argument("--envs", type=number(int, 1, 64), default=2, help="vectorised environments (processes)")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
-    p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing checkpoint")
+    p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing or stale checkpoint")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--trust-pickle", action="store_true",
                    help="allow an SB3 .zip agent, which loads through pickle and can run code (only from a source you trust)")

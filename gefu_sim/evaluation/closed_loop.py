@@ -20,7 +20,7 @@ from gefu_sim.atomic import atomic_write_text
 from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.env.driving import STEERING_RANGE_RAD
 from gefu_sim.env.registration import make_env
-from gefu_sim.env.scenario import load_scenario
+from gefu_sim.env.scenario import Scenario, load_scenario
 from gefu_sim.evaluation.closed_loop_metrics import aggregate, episode_metrics
 from gefu_sim.media import colour_events, gray_to_rgb, hstack_panels, label, write_video
 from gefu_sim.policies.base import EnvControl, Policy
@@ -57,6 +57,11 @@ def video_panel(aps, dvs, topdown, scenario: str, policy: str, predicted_deg: fl
                           label(np.ascontiguousarray(topdown), "top-down")], aps.shape[0])
 
 
+def env_control(sc: Scenario) -> EnvControl:
+    return EnvControl(sc.steering_ratio, STEERING_RANGE_RAD[sc.task], step_ms=1000.0 / sc.policy_hz,
+                      sensor_hw=(sc.camera.height, sc.camera.width))
+
+
 def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, seconds: float | None, n_envs: int,
                  video: Path | None, bar: tqdm | None = None) -> list[dict]:
     sc = load_scenario(scenario)
@@ -70,7 +75,7 @@ def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, second
         torch.set_num_threads(max(1, (os.cpu_count() or 1) - n + 1))
     fns = [partial(make_env, sc, intervention_offset_m=INTERVENTION_OFFSET_M, episode_s=length_s) for _ in range(n)]
     envs = gym.vector.AsyncVectorEnv(fns) if n > 1 else gym.vector.SyncVectorEnv(fns)
-    control = EnvControl(sc.steering_ratio, STEERING_RANGE_RAD[sc.task])
+    control = env_control(sc)
     steps = math.ceil(length_s * sc.policy_hz)
     results = []
     try:
@@ -113,8 +118,8 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
                          seconds: float | None = 15.0, n_envs: int = 2, out_dir: Path | None = Path("results/closed_loop"),
                          videos: bool = True, progress: bool = True, fingerprint: str | None = None) -> dict:
     scenarios = list(scenarios)
-    for name in scenarios:
-        load_scenario(name)  # fail on a bad name before any work
+    for name in scenarios:  # fail on a bad name, or inputs the policy cannot take, before any work
+        policy.check(env_control(load_scenario(name)))
     total = sum(episodes * math.ceil((seconds or load_scenario(s).episode_s) * load_scenario(s).policy_hz) for s in scenarios)
     bar = tqdm(total=total, desc=f"evaluate {policy.name}", unit="step", disable=not progress)
     per_episode, summary = [], {}

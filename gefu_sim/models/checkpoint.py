@@ -17,14 +17,10 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 
 from gefu_sim.atomic import atomic_path, atomic_write_text
-from gefu_sim.errors import UserError
+from gefu_sim.errors import CheckpointError
 from gefu_sim.models.networks import build_model
 
 FORMAT = "gefu-sim checkpoint v1"
-
-
-class CheckpointError(UserError):
-    pass
 
 
 def git_commit(root: Path = Path(__file__).resolve().parents[2]) -> str:

@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.data.cache import Cache
+from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.data.protocol import TRAIN, AugmentConfig
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.models.checkpoint import load_tensors, read_meta, save_checkpoint, save_tensors
@@ -291,6 +292,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                 if improved:
                     save_checkpoint(checkpoint, model, {
                         **config, "input": spec_in.__dict__, "window_ms": cache.protocol.window_ms,
+                        "protocol": cache.protocol.to_json(), "sensor_hw": list(DVS_SHAPE),
                         "event_scaling": cache.event_scaling.to_dict(), "label_scaling": cache.label_scaling.to_dict(),
                         "conditions": cache.conditions, "epoch": epoch + 1, "val_loss": val_loss,
                         "val_rmse_deg": rmse_deg, "parameters": count_parameters(model), "data": str(cache_path)})

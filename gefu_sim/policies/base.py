@@ -8,21 +8,27 @@ steering-wheel angles it commanded (ISO, + = left), for videos and agreement met
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from gefu_sim.conventions import highway_rad_from_wheel_deg, wheel_deg_from_highway_rad
+from gefu_sim.data.ddd17_format import DVS_SHAPE
+from gefu_sim.errors import CheckpointError
 from gefu_sim.policies.specs import PolicySpec
 
 
 @dataclass(frozen=True)
 class EnvControl:
-    """What a policy needs to know of the env to turn a steering-wheel angle into an action."""
+    """What a policy needs to know of the env: how a steering-wheel angle becomes an action, and
+    what its sensors deliver per step (the event window is the policy step, `step_ms`)."""
 
     steering_ratio: float
     max_steer_rad: float
+    step_ms: float = 50.0  # one policy step; the DVS counts of an observation cover exactly this window
+    sensor_hw: tuple[int, int] = (260, 346)  # the camera's (H, W) in pixels
 
     def action_from_wheel_deg(self, wheel_deg: np.ndarray) -> np.ndarray:
         rad = highway_rad_from_wheel_deg(np.asarray(wheel_deg, float), self.steering_ratio)
@@ -35,7 +41,11 @@ class EnvControl:
 class Policy:
     name = "policy"
 
+    def check(self, control: EnvControl) -> None:
+        """Raise a UserError if the policy cannot be fed exactly what it expects in this env."""
+
     def reset(self, control: EnvControl, n_envs: int) -> None:
+        self.check(control)
         self.control = control
         self.predicted_wheel_deg = np.zeros(n_envs)
 
@@ -64,16 +74,54 @@ class StraightPolicy(Policy):
 
 
 class GefuPolicy(Policy):
-    """A GEFU/PilotNet checkpoint: APS + event frame → steering-wheel angle → action."""
+    """A GEFU/PilotNet checkpoint: APS + event frame → steering-wheel angle → action.
+
+    The model sees what its checkpoint was trained on, or the policy refuses to drive: the
+    camera must have the recorded sensor's size (the crop is taken from it), and the event
+    window must be a whole number k of policy steps. For k > 1 the counts of the last k steps
+    are summed, which is exactly the window's histogram (counts add over disjoint intervals;
+    before the episode's first step the emulated sensor did not exist, so missing history is
+    zero events, as it is for the sensor).
+    """
 
     def __init__(self, name: str, checkpoint: Path, strategy: str) -> None:
         from gefu_sim.policies.gefu_model import GefuModel
 
         self.name = name
+        self.checkpoint = checkpoint
         self.model = GefuModel(checkpoint, strategy=strategy)
 
+    def steps_per_window(self, control: EnvControl) -> int:
+        ratio = self.model.window_ms / control.step_ms
+        k = round(ratio)
+        if k < 1 or abs(ratio - k) > 1e-6:
+            raise CheckpointError(
+                f"policy {self.name}: {self.checkpoint} was trained on {self.model.window_ms:g} ms event windows, "
+                f"which is not a whole number of this scenario's {control.step_ms:g} ms policy steps; retrain on a "
+                f"cache built with `--window {control.step_ms:g}ms` or set the scenario's policy_hz to match")
+        return k
+
+    def check(self, control: EnvControl) -> None:
+        sensor_hw = tuple(self.model.meta.get("sensor_hw", DVS_SHAPE))
+        if tuple(control.sensor_hw) != sensor_hw:
+            raise CheckpointError(
+                f"policy {self.name}: {self.checkpoint} was trained on a {sensor_hw[1]}×{sensor_hw[0]} sensor but the "
+                f"scenario's camera is {control.sensor_hw[1]}×{control.sensor_hw[0]}; its crop would show another "
+                f"field of view: use a {sensor_hw[1]}×{sensor_hw[0]} camera or retrain on recordings of this one")
+        self.steps_per_window(control)
+
+    def reset(self, control: EnvControl, n_envs: int) -> None:
+        super().reset(control, n_envs)
+        self._history: deque = deque(maxlen=self.steps_per_window(control))
+
+    def window_counts(self, dvs: np.ndarray) -> np.ndarray:
+        """(N, 2, H, W) counts of this step → the counts of the model's window (uint16, summed)."""
+        self._history.append(np.asarray(dvs, np.uint16))
+        return self._history[0] if len(self._history) == 1 else np.sum(self._history, axis=0, dtype=np.uint16)
+
     def act(self, obs, infos):
-        x = np.stack([self.model.inputs(a, d) for a, d in zip(obs["aps"], obs["dvs"])])
+        counts = self.window_counts(obs["dvs"])
+        x = np.stack([self.model.inputs(a, d) for a, d in zip(obs["aps"], counts)])
         return self._commit(self.control.action_from_wheel_deg(self.model.predict_deg(x)))
 
 

@@ -29,7 +29,8 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from gefu_sim.models.checkpoint import CheckpointError, git_commit, load_tensors, read_meta, save_tensors
+from gefu_sim.errors import CheckpointError
+from gefu_sim.models.checkpoint import git_commit, load_tensors, read_meta, save_tensors
 
 FORMAT = "gefu-sim sb3 agent v1"
 SUFFIX = ".safetensors"
@@ -229,8 +230,8 @@ def save_agent(model, path: str | Path, obs_kind: str) -> Path:
     return path
 
 
-def _retrain_hint(obs_kind: str | None) -> str:
-    return f"retrain it with `gefu-sim baseline train --obs {obs_kind or 'state|aps|dvs'}`"
+def _train_hint(obs_kind: str | None) -> str:
+    return f"train it with `gefu-sim baseline train --obs {obs_kind or 'state|aps|dvs'}`"
 
 
 def load_agent(path: str | Path, obs_kind: str | None = None) -> SB3Agent:
@@ -239,46 +240,46 @@ def load_agent(path: str | Path, obs_kind: str | None = None) -> SB3Agent:
     `obs_kind`, an agent trained on another observation is an error. Never unpickles."""
     path = Path(path)
     if not path.exists():
-        raise CheckpointError(f"{path}: agent file not found; {_retrain_hint(obs_kind)}")
+        raise CheckpointError(f"{path}: agent file not found; {_train_hint(obs_kind)}")
     if is_sb3_zip(path):
         raise CheckpointError(f"{path} is an SB3 zip, which loads through pickle and can run code; "
                               f"convert it or pass --trust-pickle if you trust its source")
     try:
         meta = read_meta(path)
     except json.JSONDecodeError:
-        raise CheckpointError(f"{path}: its gefu-sim metadata is not valid JSON; {_retrain_hint(obs_kind)}") from None
+        raise CheckpointError(f"{path}: its gefu-sim metadata is not valid JSON; {_train_hint(obs_kind)}") from None
     except CheckpointError as exc:
-        raise CheckpointError(f"{exc}; {_retrain_hint(obs_kind)}") from None
+        raise CheckpointError(f"{exc}; {_train_hint(obs_kind)}") from None
     if not isinstance(meta, dict):
-        raise CheckpointError(f"{path}: its gefu-sim metadata is not a JSON object; {_retrain_hint(obs_kind)}")
+        raise CheckpointError(f"{path}: its gefu-sim metadata is not a JSON object; {_train_hint(obs_kind)}")
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: a {meta.get('format', 'unknown')!r} file, not an SB3 agent ({FORMAT!r}); "
-                              f"point the policy spec at an agent file or {_retrain_hint(obs_kind)}")
+                              f"point the policy spec at an agent file or {_train_hint(obs_kind)}")
     if meta.get("algorithm") != "ppo":
-        raise CheckpointError(f"{path}: algorithm {meta.get('algorithm')!r}, only ppo agents load; {_retrain_hint(obs_kind)}")
+        raise CheckpointError(f"{path}: algorithm {meta.get('algorithm')!r}, only ppo agents load; {_train_hint(obs_kind)}")
     if obs_kind is not None and meta.get("obs_kind") != obs_kind:
         raise CheckpointError(f"{path}: the agent sees {meta.get('obs_kind')!r} observations but the policy spec "
-                              f"says obs = {obs_kind!r}; fix the spec or {_retrain_hint(obs_kind)}")
+                              f"says obs = {obs_kind!r}; fix the spec or {_train_hint(obs_kind)}")
     try:
         policy = _build_policy(meta)
     except (KeyError, TypeError, ValueError, AssertionError) as exc:
         raise CheckpointError(f"{path}: its metadata does not describe a policy this SB3 builds ({exc!r}); "
-                              f"{_retrain_hint(obs_kind)}") from None
+                              f"{_train_hint(obs_kind)}") from None
     try:
         tensors = load_tensors(path)
     except Exception as exc:  # safetensors raises its own error types for truncated or corrupt data
-        raise CheckpointError(f"{path}: unreadable tensors ({exc}); {_retrain_hint(obs_kind)}") from None
+        raise CheckpointError(f"{path}: unreadable tensors ({exc}); {_train_hint(obs_kind)}") from None
     state = {k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")}
     for alias, kept in meta.get("tensor_aliases", {}).items():
         if kept not in tensors:
-            raise CheckpointError(f"{path}: tensor {kept!r} is missing; {_retrain_hint(obs_kind)}")
+            raise CheckpointError(f"{path}: tensor {kept!r} is missing; {_train_hint(obs_kind)}")
         state[alias[len("policy."):]] = tensors[kept]
     try:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[-1].strip()
         raise CheckpointError(f"{path}: weights do not fit the {meta['policy_class']} its metadata describes "
-                              f"({first}); {_retrain_hint(obs_kind)}") from None
+                              f"({first}); {_train_hint(obs_kind)}") from None
     policy.set_training_mode(False)
     mean = var = None
     if meta.get("obs_normalization") is not None:
@@ -287,7 +288,7 @@ def load_agent(path: str | Path, obs_kind: str | None = None) -> SB3Agent:
             var = tensors["obs_normalization.var"].numpy()
         except KeyError:
             raise CheckpointError(f"{path}: observation normalisation statistics are missing; "
-                                  f"{_retrain_hint(obs_kind)}") from None
+                                  f"{_train_hint(obs_kind)}") from None
     return SB3Agent(policy, meta, mean, var)
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from gefu_sim.atomic import atomic_open, atomic_path
+from gefu_sim.config import ConfigError
 from gefu_sim.policies.sb3_io import SUFFIX, save_agent
 from gefu_sim.policies.sb3_obs import SB3Observation
 
@@ -63,15 +64,18 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     (None: 200k for state, 20k for images) are spent, in chunks of `chunk` steps; save it to
     `out` (.safetensors, with its .json) and the curve to `curve_dir`."""
     # Every argument is checked before an env process starts or a file is written: a bad
-    # budget used to save an untrained agent under the real name.
+    # budget used to save an untrained agent under the real name. ConfigError is a ValueError
+    # for callers and a one-line UserError at the CLI.
     if obs not in ("state", "aps", "dvs"):
-        raise ValueError(f"--obs must be state, aps or dvs, got {obs!r}")
+        raise ConfigError(f"--obs must be state, aps or dvs, got {obs!r}")
     if max_timesteps is not None and max_timesteps <= 0:
-        raise ValueError(f"--timesteps must be > 0, got {max_timesteps}")
+        raise ConfigError(f"--timesteps must be > 0, got {max_timesteps}")
     if chunk <= 0 or n_envs <= 0:
-        raise ValueError(f"chunk and n_envs must be > 0, got chunk={chunk}, n_envs={n_envs}")
+        raise ConfigError(f"chunk and n_envs must be > 0, got chunk={chunk}, n_envs={n_envs}")
+    out = Path(out)
     if out.suffix != SUFFIX:
-        raise ValueError(f"--out {out}: the agent file must end in {SUFFIX} (SB3's .zip loads through pickle)")
+        raise ConfigError(f"{out}: an agent file must end in {SUFFIX} (SB3's .zip loads through pickle); "
+                          f"change --out or the policy spec's checkpoint")
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
