@@ -5,7 +5,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: evaluate reproduce demo test bench clean-venv
+.PHONY: evaluate reproduce demo test test-fast lint bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -25,8 +25,16 @@ reproduce: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/gefu-sim demo
 
-test: $(STAMP)
+# Everything: the linter, then every test (the slow end-to-end ones included). CI runs this.
+test: lint
 	$(BIN)/python -m pytest
+
+# For development: the tests not marked slow (a few minutes less).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/ruff check gefu_sim tests
 
 bench: $(STAMP)
 	$(BIN)/gefu-sim bench all

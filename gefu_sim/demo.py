@@ -30,7 +30,8 @@ def sensor_demo(out_dir: Path, n_frames: int = 120, seed: int = 0) -> list[Path]
             ev = np.concatenate([dvs.step(f, t) for f, t in zip(sub, times) if t > (k - 5) * SUBSTEP_US])
             image = aps.capture(sub, times)
             counts = event_histogram(ev, frames.shape[2], frames.shape[1])
-            panels.append(hstack_panels([label(gray_to_rgb(image), f"APS {name}"), label(colour_events(counts), "DVS 50 ms")], 260))
+            panels.append(hstack_panels([label(gray_to_rgb(image), f"APS {name}"),
+                                         label(colour_events(counts), "DVS 50 ms")], 260))
         rows[name] = panels
     stacked = [np.concatenate(pair, axis=0) for pair in zip(*rows.values())]
     path = out_dir / "sensor_demo.gif"

@@ -17,8 +17,6 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from gefu_sim.config import ConfigError
-
 SPEC_KINDS = {"envs": "gefu_sim.specs_envs", "policies": "gefu_sim.specs_policies"}
 
 

@@ -94,7 +94,8 @@ def checkpoint_staleness(spec: PolicySpec, profile: str) -> str | None:
     meta = read_meta(spec.checkpoint_path(profile))
     expected = expected_data_fingerprint(spec, profile)
     if expected is not None and meta.get("data_fingerprint") != expected:
-        return f"it was trained on other data or an older protocol (data fingerprint {meta.get('data_fingerprint')}, today's {expected})"
+        return (f"it was trained on other data or an older protocol (data fingerprint {meta.get('data_fingerprint')}, "
+                f"today's {expected})")
     if expected is None and "protocol" in meta and meta["protocol"] != ProtocolConfig().to_json():
         return "it was trained with an older data protocol"
     return None

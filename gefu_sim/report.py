@@ -9,7 +9,6 @@ compute time) → index.
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np
@@ -113,7 +112,8 @@ def _summary(ol, results, cache: Cache, rho_off: float, n_pairs: int) -> list[st
             "does, and closed loop, steering a highway-env car along roads no model saw in training. "
             f"Open loop, {best_ol.upper()} has the lowest RMSE ({float(ol[(best_ol, 'all')]['rmse_deg']):.1f}°, EVA "
             f"{float(ol[(best_ol, 'all')]['eva']):.2f}); on DDD17 the paper's best is {PAPER_BEST}. Closed loop, "
-            f"{best_cl.upper()} drives best (highest autonomy, ties broken by the smaller offset: autonomy {_cl_mean(results, best_cl, 'autonomy_pct'):.0f} %, mean "
+            f"{best_cl.upper()} drives best (highest autonomy, ties broken by the smaller offset: autonomy "
+            f"{_cl_mean(results, best_cl, 'autonomy_pct'):.0f} %, mean "
             f"|offset| {_cl_mean(results, best_cl, 'mean_abs_offset_m'):.2f} m averaged over the conditions; "
             + "; ".join(r for r in refs if r) + "). "
             f"Across {n_pairs} (model, condition) pairs the rank correlation between open-loop RMSE and closed-loop "
@@ -148,7 +148,8 @@ def _setup(cache: Cache, profile_name: str, results) -> list[str]:
             "`gefu-sim collect`: an expert (curvature feed-forward plus lateral feedback) drives with DART noise "
             "injected, and the label is the expert's correction as a steering-wheel angle (ISO sign, degrees). "
             f"The cache holds {len(cache)} samples of {pr.window_ms:g} ms, a {cache.crop}×{cache.crop} crop of the "
-            f"{day.camera.width}×{day.camera.height} sensor. Split as in GEFU: the first {pr.train_s:g} s of every {pr.sequence_s:g} s to training, "
+            f"{day.camera.width}×{day.camera.height} sensor. Split as in GEFU: the first {pr.train_s:g} s of every "
+            f"{pr.sequence_s:g} s to training, "
             f"the rest to test. As in Maqueda et al.'s code, training keeps samples at ≥ {pr.train_min_speed_kmh:g} "
             f"km/h and keeps {100 * pr.keep_fraction:.0f} % of those with |steering| < {pr.small_steer_deg:g}°; "
             f"scores count test samples at ≥ {pr.test_min_speed_kmh:g} km/h. Labels: mean "
@@ -194,7 +195,8 @@ def _closed_loop(results_dir: Path) -> list[str]:
             "![closed-loop comparison](closed_loop/compare.png)", "",
             "Rollout videos (APS with the policy's and the expert's steering | DVS | top-down), first 10 s of each "
             "policy's first episode per condition: " + (", ".join(f"[{v.stem}](closed_loop/videos/{v.name})" for v in picks)
-                                                         or "none") + f"; all {len(videos)} are written to `closed_loop/videos/` (not tracked in git).", ""]
+                                                         or "none")
+            + f"; all {len(videos)} are written to `closed_loop/videos/` (not tracked in git).", ""]
 
 
 FUSION_QUESTIONS = (("night", "aps"), ("glare", "aps"), ("tunnel", "aps"), ("stop_and_go", "dvs"))
@@ -287,7 +289,8 @@ def _questions(ol, results, rho_off, rho_aut, n_pairs) -> list[str]:
               f"apart in {n - tally['offset'].count('better') - tally['offset'].count('worse')}; open loop its RMSE is lower in "
               f"{sum(tally['rmse'])} of {len(tally['rmse'])}.", ""]
     lines += _pooled(results)
-    easy = [sc for sc in DEFAULT_SCENARIOS if "straight" in results and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
+    easy = [sc for sc in DEFAULT_SCENARIOS
+            if "straight" in results and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
     if easy:
         lines += [f"Caveat: in {' and '.join(easy)} even the zero-steering policy keeps 100 % autonomy over these "
                   f"{SECONDS:g} s episodes (the road bends too little in that time to push a car that does not steer "

@@ -18,12 +18,12 @@ import platform
 import time
 from pathlib import Path
 
+from gefu_sim.atomic import atomic_write_text
+from gefu_sim.config import ConfigError, load_json
 from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, TRACK_SCENARIOS, evaluate_closed_loop
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
-from gefu_sim.atomic import atomic_write_text
-from gefu_sim.config import ConfigError, load_json
 from gefu_sim.paths import workspace
 from gefu_sim.pipeline import checkpoint_staleness, closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
 from gefu_sim.policies.base import make_policy

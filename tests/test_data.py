@@ -11,7 +11,18 @@ import torch
 
 from gefu_sim.data.cache import Cache, build_cache, fingerprint
 from gefu_sim.data.ddd17_format import BLOCK_ROWS, CHUNK_ROWS, DEVICE_WRAP_US, DVS_SHAPE, EXPORT_SIGNALS, HEADER, SIGNALS
-from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN, AugmentConfig, LabelScaling, ProtocolConfig, augment, balance, split_codes
+from gefu_sim.data.protocol import (
+    DROPPED,
+    SLOW,
+    TEST,
+    TRAIN,
+    AugmentConfig,
+    LabelScaling,
+    ProtocolConfig,
+    augment,
+    balance,
+    split_codes,
+)
 from gefu_sim.data.reader import DataError, ExportRecording, RawRecording
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.data.writer import RawWriter

@@ -4,12 +4,12 @@ from any folder and writes under it, the tracked results stay small, videos play
 import os
 import subprocess
 import sys
-import tomllib
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomllib
 
 import gefu_sim
 from gefu_sim.media import video_codec, write_video

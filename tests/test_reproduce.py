@@ -56,7 +56,9 @@ def study(tmp_path):
         for t in TRACK_SCENARIOS:
             results[p]["intervals"][t] = {"autonomy_pct": _interval(-50.0 if p == "aps" else -300.0),
                                           "mean_abs_offset_m": _interval(0.5), "in_lane_pct": _interval(90.0)}
-    results["straight"] = {"intervals": {sc: {"autonomy_pct": _interval(100.0 if sc == "fog" else -200.0 if sc in TRACK_SCENARIOS else -50.0),
+    straight_autonomy = {sc: 100.0 if sc == "fog" else -200.0 if sc in TRACK_SCENARIOS else -50.0
+                         for sc in DEFAULT_SCENARIOS + TRACK_SCENARIOS}
+    results["straight"] = {"intervals": {sc: {"autonomy_pct": _interval(straight_autonomy[sc]),
                                               "mean_abs_offset_m": _interval(2.0), "in_lane_pct": _interval(50.0)}
                                          for sc in DEFAULT_SCENARIOS + TRACK_SCENARIOS}}
     clock = StageClock(tmp_path / "timings.json", "quick")

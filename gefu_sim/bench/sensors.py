@@ -66,10 +66,10 @@ def run(out_dir: Path, repeats: int = 5) -> list[dict]:
     for content, frames in contents.items():
         n_steps = len(frames) - 1
         base_events = run_log_difference(frames)
-        base_s = median_seconds(lambda: run_log_difference(frames), repeats)
+        base_s = median_seconds(lambda frames=frames: run_log_difference(frames), repeats)
         for preset in ("ideal", "davis346"):
             n_events = run_dvs(frames, preset)
-            s = median_seconds(lambda: run_dvs(frames, preset), repeats)
+            s = median_seconds(lambda frames=frames, preset=preset: run_dvs(frames, preset), repeats)
             rows.append(
                 {
                     "what": f"dvs/{preset}",

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 from gefu_sim.errors import UserError
 

@@ -6,9 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
-from gefu_sim.errors import UserError
 from gefu_sim.cli.common import number, parse_window_ms
 from gefu_sim.data.ddd17_format import DVS_SHAPE
+from gefu_sim.errors import UserError
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
@@ -54,7 +54,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("collect", help="record expert drives (with DART noise) as DDD17-format raw recordings")
     p.add_argument("--scenario", required=True, help="comma-separated scenario names, e.g. day,night,tunnel")
-    p.add_argument("--minutes", type=number(float, 0, 24 * 60, lo_open=True, unit="min"), default=1.0, help="per scenario (rounded up to 6.4 s signal chunks)")
+    p.add_argument("--minutes", type=number(float, 0, 24 * 60, lo_open=True, unit="min"), default=1.0,
+                   help="per scenario (rounded up to 6.4 s signal chunks)")
     p.add_argument("--out", default="data/sim", help="output folder (default data/sim)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise", type=number(float, 0, 1), default=0.15, help="std of the steering perturbation (normalised action)")
@@ -65,7 +66,8 @@ def add_parsers(sub) -> None:
     b = dsub.add_parser("build", help="recordings (raw or export, files or folders) -> training cache")
     b.add_argument("sources", nargs="+")
     b.add_argument("--window", default="50ms", help="event window, e.g. 10ms, 25ms, 50ms, 100ms, 200ms")
-    b.add_argument("--lookahead-ms", type=number(float, 0, 10_000, unit="ms"), default=0.0, help="label look-ahead (Maqueda et al. use ~300 ms)")
+    b.add_argument("--lookahead-ms", type=number(float, 0, 10_000, unit="ms"), default=0.0,
+                   help="label look-ahead (Maqueda et al. use ~300 ms)")
     b.add_argument("--crop", type=number(int, 1, min(DVS_SHAPE)), default=200,
                    help=f"centre crop side in pixels (at most the sensor's height, {min(DVS_SHAPE)})")
     b.add_argument("--rotate180", action="store_true", help="DDD20 Ford Focus recordings (camera upside down)")

@@ -6,9 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
-from gefu_sim.errors import UserError
 from gefu_sim.cli.common import load_spec, number, scenario_list
 from gefu_sim.conventions import EVALUATION_SEED, MAX_EPISODE_S
+from gefu_sim.errors import UserError
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -68,7 +68,7 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
     if args.algo != "ppo":
         raise UserError(f"--algo {args.algo}: only ppo is implemented")
     name = f"sb3_{args.algo}_{args.obs}"
-    spec = load_spec(name) if name in policy_names() else PolicySpec(name=f"sb3_{args.algo}_{args.obs}", type="sb3", description="", obs=args.obs,
+    spec = load_spec(name) if name in policy_names() else PolicySpec(name=name, type="sb3", description="", obs=args.obs,
                         checkpoint="checkpoints/{name}.safetensors")
     out = Path(args.out) if args.out else spec.checkpoint_path()
     summary = train_baseline(args.obs, out, scenario=args.scenario, max_timesteps=args.timesteps, seed=args.seed,

@@ -80,7 +80,8 @@ def add_parsers(sub) -> None:
     p.add_argument("source", help="video file (.mp4, .avi, ...) or folder of images, in display (sRGB) encoding")
     p.add_argument("--out", required=True, help="output .mp4 or .gif: grayscale | ON/OFF event frame")
     p.add_argument("--preset", default="davis346", help="DVS preset: ideal or davis346 (default)")
-    p.add_argument("--fps", type=number(float, 0, 10_000, lo_open=True), default=None, help="frame rate of a folder of images (default 30) or to override the video's")
+    p.add_argument("--fps", type=number(float, 0, 10_000, lo_open=True), default=None,
+                   help="frame rate of a folder of images (default 30) or to override the video's")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_events)

@@ -8,7 +8,6 @@ from pathlib import Path
 from gefu_sim.cli.common import number
 
 
-
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from gefu_sim.reproduce import reproduce
 

@@ -49,7 +49,7 @@ def record_scenario(scenario, seconds: float, out: Path, seed: int = 0, noise_st
         writer.add_frame(obs["aps"], 0, int(info["exposure_us"]), DEVICE_ORIGIN_US)
         prev_speed, prev_heading = info["speed_kmh"] / 3.6, u.inner.vehicle.heading
         dt = 1.0 / sc.policy_hz
-        for k in tqdm(range(steps), desc=f"collect {sc.name}", unit="step", disable=not progress):
+        for _ in tqdm(range(steps), desc=f"collect {sc.name}", unit="step", disable=not progress):
             label = u.expert_action()
             action = noise(label, dt)
             obs, _, terminated, truncated, info = env.step(action)

@@ -82,7 +82,7 @@ class LabelScaling:
     std_deg: float
 
     @classmethod
-    def fit(cls, steering_deg: np.ndarray) -> "LabelScaling":
+    def fit(cls, steering_deg: np.ndarray) -> LabelScaling:
         if len(steering_deg) == 0:
             raise ValueError("no training labels to fit the label scaling on")
         return cls(float(np.mean(steering_deg)), float(max(np.std(steering_deg), 1e-3)))
@@ -102,7 +102,7 @@ class LabelScaling:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "LabelScaling":
+    def from_dict(cls, d: dict) -> LabelScaling:
         return cls(float(d["mean_deg"]), float(d["std_deg"]))
 
 

@@ -9,13 +9,14 @@ minimum removes USB latency and follows slow clock drift).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import h5py
 import numpy as np
 
+from gefu_sim.config import ConfigError
 from gefu_sim.data.ddd17_format import (
     DEVICE_WRAP_US,
     DVS_SHAPE,
@@ -29,7 +30,6 @@ from gefu_sim.data.ddd17_format import (
 )
 from gefu_sim.errors import UserError
 from gefu_sim.sensors.events import EVENT_DTYPE, make_events
-from gefu_sim.config import ConfigError
 
 READ_ROWS = 1024  # dvs rows per read (8 chunks)
 OFFSET_MEMORY = 256  # packets over which the host − device offset minimum is taken
@@ -238,7 +238,7 @@ class RawRecording:
                 yield self._cut(pending, frames, start, window_us, offset)
                 start += window_us
 
-    def iter_counts(self, window_us: int) -> Iterator["WindowCounts"]:
+    def iter_counts(self, window_us: int) -> Iterator[WindowCounts]:
         """Like iter_windows, but each window's events arrive already binned into (2, H, W)
         ON/OFF counts: the fast path for building caches (no per-event structs)."""
         if window_us <= 0:
@@ -258,7 +258,7 @@ class RawRecording:
             pending.clear()
             return WindowCounts(start, start + window_us, counts, int(flat.size), done, offset)
 
-        for kind, item, offset in self._packets():
+        for kind, item, offset in self._packets():  # noqa: B007 (emit() reads offset)
             if kind == "frame":
                 start = item[0] if start is None else start
                 while item[0] >= start + window_us:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 from pathlib import Path
 
 import h5py
@@ -175,7 +174,7 @@ class RawWriter:
             aborted = RuntimeError(f"recording {self.path} aborted")
             self._publish.__exit__(type(aborted), aborted, None)  # removes the temporary file
 
-    def __enter__(self) -> "RawWriter":
+    def __enter__(self) -> RawWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

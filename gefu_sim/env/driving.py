@@ -22,6 +22,7 @@ from gymnasium import spaces
 from highway_env.envs.lane_keeping_env import LaneKeepingEnv
 from highway_env.envs.racetrack_env import RacetrackEnv
 
+from gefu_sim.config import ConfigError
 from gefu_sim.conventions import MAX_EPISODE_S, highway_rad_from_wheel_deg, kmh_from_mps, wheel_deg_from_highway_rad, wrap_angle
 from gefu_sim.env.country_road import EGO_LANE, CountryRoadEnv
 from gefu_sim.env.expert import course_rad, expert_steering_rad, lane_curvature
@@ -35,7 +36,6 @@ from gefu_sim.render.topdown import TopdownRenderer
 from gefu_sim.render.world import generate_world, in_tunnel
 from gefu_sim.sensors import APSSensor, DVSEmulator, event_histogram
 from gefu_sim.sensors.events import EVENT_DTYPE
-from gefu_sim.config import ConfigError
 
 # Steering range (road-wheel rad) per task: about 1.5× what its tightest curve needs.
 STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}

@@ -15,9 +15,9 @@ import math
 
 import numpy as np
 
+from gefu_sim.config import ConfigError
 from gefu_sim.conventions import wrap_angle
 from gefu_sim.env.route import ReferenceRoute
-from gefu_sim.config import ConfigError
 
 OMEGA_RAD_S = 1.6
 ZETA = 0.9

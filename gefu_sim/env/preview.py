@@ -44,9 +44,7 @@ def render_video(scenario, seconds: float, out: Path, seed: int = 0) -> dict:
 
 def still(scenario, at_s: float, out: Path, seed: int = 0) -> Path:
     """One APS | DVS | top-down panel after `at_s` seconds of driving."""
-    last = None
-    for last in drive_panels(scenario, at_s, seed, every=10**9):
-        pass
+    *_, last = drive_panels(scenario, at_s, seed, every=10**9)  # one panel: `every` is longer than any drive
     save_png(out, last[1])
     return out
 

@@ -52,7 +52,8 @@ def episode_metrics(traj: dict[str, np.ndarray], dt_s: float) -> dict[str, float
         "autonomy_pct": 100.0 * (1.0 - INTERVENTION_PENALTY_S * interventions / elapsed),
         "steering_smoothness_deg_per_s": float(np.mean(np.abs(np.diff(wheel))) / dt_s) if n > 1 else 0.0,
         "expert_rmse_deg": float(np.sqrt(np.mean((wheel - expert) ** 2))),
-        "expert_direction_acc": float(np.mean(np.sign(wheel[turning]) == np.sign(expert[turning]))) if turning.any() else math.nan,
+        "expert_direction_acc": (float(np.mean(np.sign(wheel[turning]) == np.sign(expert[turning])))
+                                 if turning.any() else math.nan),
         "elapsed_s": float(elapsed),
     }
 

@@ -9,7 +9,6 @@ DDD17 numbers and the figures go to results/open_loop/<data>/.
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +95,7 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
         raise UserError(f"{cache_path}: no test samples (recordings shorter than the split's 40 s training part?)")
     out = out_root / Path(data).stem
     results = {}
-    for name, (spec, model) in models.items():
+    for name, (_spec, model) in models.items():
         if model.window_ms != cache.protocol.window_ms:
             raise UserError(f"policy {name} was trained with {model.window_ms} ms windows but {cache_path} has "
                             f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
@@ -133,7 +132,8 @@ def _write_metrics(out: Path, results: dict, models: dict) -> None:
                                   for i, suffix in ((0, ""), (1, "_lo"), (2, "_hi"))}}
     header = ["policy", "strategy", "model", "condition", "n", "rmse_deg", "rmse_deg_lo", "rmse_deg_hi", "eva", "eva_lo",
               "eva_hi", "direction_acc", "direction_acc_lo", "direction_acc_hi"]
-    _write_csv(path, header, [[r.get(h, "") for h in header] for r in sorted(rows.values(), key=lambda r: (r["policy"], r["condition"]))])
+    ordered = sorted(rows.values(), key=lambda r: (r["policy"], r["condition"]))
+    _write_csv(path, header, [[r.get(h, "") for h in header] for r in ordered])
     lines = [f"# Open-loop results on `{out.name}` (test split)", "",
              "| approach | input | EVA | RMSE (deg) | direction acc. | source |", "|---|---|---|---|---|---|"]
     for approach, inp, eva, rmse in PAPER_TABLE_II:

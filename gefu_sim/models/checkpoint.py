@@ -8,7 +8,6 @@ scaling, data fingerprint, conditions, the resolved training profile, the git co
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 from pathlib import Path
 

@@ -10,8 +10,8 @@ import torch
 
 from gefu_sim.data.protocol import LabelScaling
 from gefu_sim.models.checkpoint import load_checkpoint
-from gefu_sim.models.train import use_bf16
 from gefu_sim.models.profiles import TrainProfile
+from gefu_sim.models.train import use_bf16
 from gefu_sim.sensors.inputs import EventScaling, InputSpec, build_input
 
 

@@ -46,7 +46,7 @@ class LightingConfig:
         require(1 <= self.glare_radius_px <= 500, "glare_radius_px", self.glare_radius_px, "in [1, 500]")
 
     @classmethod
-    def from_table(cls, table: dict[str, Any], where: str) -> "LightingConfig":
+    def from_table(cls, table: dict[str, Any], where: str) -> LightingConfig:
         table = dict(table)
         name = table.pop("preset", "day")
         if name not in LIGHTING_PRESETS:

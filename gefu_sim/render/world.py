@@ -34,11 +34,11 @@ class Boxes:
     FIELDS = ("centre", "heading", "size", "albedo", "emission", "base")
 
     @classmethod
-    def empty(cls) -> "Boxes":
+    def empty(cls) -> Boxes:
         return cls(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0))
 
     @classmethod
-    def standing(cls, centre, heading, size, albedo, emission=None, base=None) -> "Boxes":
+    def standing(cls, centre, heading, size, albedo, emission=None, base=None) -> Boxes:
         n = len(centre)
         return cls(np.asarray(centre, float).reshape(n, 2), np.asarray(heading, float).reshape(n),
                    np.asarray(size, float).reshape(n, 3), np.asarray(albedo, float).reshape(n),
@@ -46,7 +46,7 @@ class Boxes:
                    np.zeros(n) if base is None else np.broadcast_to(base, (n,)).astype(float))
 
     @classmethod
-    def concatenate(cls, parts: list["Boxes"]) -> "Boxes":
+    def concatenate(cls, parts: list[Boxes]) -> Boxes:
         return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in cls.FIELDS))
 
 
@@ -136,7 +136,7 @@ def generate_world(
         route = tunnel_route or left_route
         centre = np.concatenate([lane.centre[:-1] for lane in route])
         dist = np.concatenate([np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(lane.centre, axis=0), axis=1))])[:-1]
-                               + sum(l.s[-1] for l in route[:k]) for k, lane in enumerate(route)])
+                               + sum(prev.s[-1] for prev in route[:k]) for k, lane in enumerate(route)])
         d = np.gradient(centre, axis=0)
         heading = np.arctan2(d[:, 1], d[:, 0])
         for start, length in tunnels_m:

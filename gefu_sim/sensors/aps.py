@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -63,7 +64,7 @@ class APSConfig:
         return 20 * math.log10(self.full_well_electrons / max(self.read_noise_electrons, 1e-9))
 
     @classmethod
-    def from_mapping(cls, values: dict[str, Any], where: str = "APS config") -> "APSConfig":
+    def from_mapping(cls, values: dict[str, Any], where: str = "APS config") -> APSConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:

@@ -71,7 +71,7 @@ class DVSConfig:
             )
 
     @classmethod
-    def preset(cls, name: str, **overrides: Any) -> "DVSConfig":
+    def preset(cls, name: str, **overrides: Any) -> DVSConfig:
         """A named parameter set, optionally with some fields overridden."""
         try:
             base = PRESETS[name]
@@ -80,7 +80,7 @@ class DVSConfig:
         return dataclasses.replace(base, **overrides) if overrides else base
 
     @classmethod
-    def from_mapping(cls, values: dict[str, Any], where: str = "DVS config") -> "DVSConfig":
+    def from_mapping(cls, values: dict[str, Any], where: str = "DVS config") -> DVSConfig:
         """Build from a TOML table: `preset` names the base, other keys override it."""
         values = dict(values)
         preset = values.pop("preset", "davis346")

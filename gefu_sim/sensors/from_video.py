@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -27,7 +27,8 @@ def read_gray_frames(source: Path, fps: float | None) -> tuple[Iterator[np.ndarr
     if source.is_dir():
         files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
-            raise ValueError(f"{source} holds no images ({', '.join(sorted(IMAGE_SUFFIXES))}); pass a video or a folder of frames")
+            raise ValueError(f"{source} holds no images ({', '.join(sorted(IMAGE_SUFFIXES))}); "
+                             "pass a video or a folder of frames")
 
         def gen():
             for f in files:

@@ -40,14 +40,14 @@ class EventScaling:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "EventScaling":
+    def from_dict(cls, d: dict) -> EventScaling:
         return cls(on_sup=float(d["on_sup"]), off_sup=float(d["off_sup"]))
 
     def save(self, path: str | Path) -> None:
         atomic_write_text(path, json.dumps(self.to_dict(), indent=2))
 
     @classmethod
-    def load(cls, path: str | Path) -> "EventScaling":
+    def load(cls, path: str | Path) -> EventScaling:
         return cls.from_dict(json.loads(Path(path).read_text()))
 
 
