@@ -106,3 +106,18 @@ def test_stage_clock_keeps_earlier_stages_and_resets_on_another_profile(tmp_path
     saved = json.loads((tmp_path / "t.json").read_text())
     assert saved["profile"] == "quick" and set(saved["commits"]) == {"train aps"}
 
+
+
+@pytest.mark.parametrize("text", ["", "{not json", "[1, 2]"])
+def test_unreadable_stage_files_are_recomputed_not_a_traceback(tmp_path, capsys, text):
+    from gefu_sim.reproduce import _cached_json
+
+    path = tmp_path / "timings.json"
+    path.write_text(text)
+    assert _cached_json(path) is None  # a stage cache that cannot be read is stale
+    clock = StageClock(path, "quick")  # and the clock starts over instead of failing
+    assert clock.stages == {}
+    clock.record("data", 1.0)
+    assert json.loads(path.read_text())["stages"] == {"data": 1.0}
+    if text != "[1, 2]":
+        assert "not valid JSON" in capsys.readouterr().out
