@@ -1,4 +1,5 @@
-"""Atomic file writes: a file appears under its name only once complete, and never mixed.
+"""Atomic file writes: a file appears under its name only once complete, and never mixed;
+and whole-line appends for the per-episode store (`append_line`).
 
 Every writer in the package goes through `atomic_path` (for libraries that write to a path:
 h5py, safetensors, matplotlib, OpenCV, video encoders) or `atomic_write_text` /
@@ -84,3 +85,20 @@ def atomic_open(path: str | Path, mode: str = "w", newline: str | None = None) -
         kwargs = {} if mode == "wb" else {"encoding": "utf-8", "newline": newline}
         with open(tmp, mode, **kwargs) as fh:
             yield fh
+
+
+def append_line(path: str | Path, line: str) -> None:
+    """Append one line to a log-like file (the per-episode store): a single O_APPEND write of the
+    whole line, fsynced, so concurrent appenders never interleave within a line on a local file
+    system, and a crash can tear only the last line (its reader detects that: no newline)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = (line.rstrip("\n") + "\n").encode("utf-8")
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+    try:
+        written = os.write(fd, data)
+        if written != len(data):  # a full disk: leave a torn line the reader drops, and say so
+            raise OSError(f"{path}: short write ({written} of {len(data)} bytes)")
+        os.fsync(fd)
+    finally:
+        os.close(fd)

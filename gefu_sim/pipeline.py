@@ -134,18 +134,15 @@ def ensure_checkpoint(spec: PolicySpec, profile: str | None = None, build: bool 
 
 
 def policy_fingerprint(spec: PolicySpec, profile: str | None = None) -> str:
-    """Identity of what a policy is: its spec and, for learned ones, its checkpoint file."""
+    """Identity of what a policy is: its spec and, for learned ones, the checkpoint's bytes (a
+    content hash, so a checkpoint copied to another machine keeps its identity and the shards
+    evaluated there merge; retrained weights change it)."""
     h = hashlib.sha256(json.dumps({"type": spec.type, "model": spec.model, "strategy": spec.strategy,
                                    "obs": spec.obs}, sort_keys=True).encode())
     if spec.learned:
         path = spec.checkpoint_path(profile or spec.profile)
         if path.exists():
-            st = path.stat()
-            h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+            with open(path, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 22), b""):
+                    h.update(block)
     return h.hexdigest()[:16]
-
-
-def closed_loop_fingerprint(policy_fp: str, scenarios, episodes: int, seconds, seed: int) -> str:
-    key = json.dumps({"policy": policy_fp, "scenarios": list(scenarios), "episodes": episodes, "seconds": seconds,
-                      "seed": seed})
-    return hashlib.sha256(key.encode()).hexdigest()[:16]

@@ -25,7 +25,7 @@ from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, TRACK_SCENARIOS, 
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.paths import workspace
-from gefu_sim.pipeline import checkpoint_staleness, closed_loop_fingerprint, policy_fingerprint, sim_cache, sim_cache_is_current
+from gefu_sim.pipeline import checkpoint_staleness, policy_fingerprint, sim_cache, sim_cache_is_current
 from gefu_sim.policies.base import make_policy
 from gefu_sim.policies.specs import load_policy_spec
 
@@ -142,24 +142,36 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
-def closed_loop_stage(profile_name: str, clock: StageClock) -> dict[str, dict]:
+def closed_loop_stage(profile_name: str, clock: StageClock, backend: str = "local", n_envs: int = 2) -> dict[str, dict]:
+    """Every policy over every condition; episodes already in the per-episode store are skipped
+    (an interrupted study resumes there), and one env pool serves all policies."""
+    from gefu_sim.evaluation.pool import EnvPool
+    from gefu_sim.evaluation.rollout import INTERVENTION_OFFSET_M
+
     out_dir = results_dir() / "closed_loop"
     results = {}
-    for name in GEFU_POLICIES + OTHER_POLICIES:
-        spec = load_policy_spec(name)
-        fp = closed_loop_fingerprint(policy_fingerprint(spec, profile_name), CLOSED_LOOP_SCENARIOS, EPISODES, SECONDS, SEED)
-        path = out_dir / f"{name}.json"
-        if (_cached_json(path) or {}).get("fingerprint") == fp:
-            _log(f"closed loop {name}: up to date")
-        else:
-            _log(f"closed loop {name}")
-            clock.run(f"closed loop {name}", evaluate_closed_loop, make_policy(spec, profile_name), CLOSED_LOOP_SCENARIOS,
-                      EPISODES, SEED, SECONDS, out_dir=out_dir, fingerprint=fp)
-        results[name] = load_json(path, f"rerun `gefu-sim evaluate --policy {name}`")
+    pool = EnvPool(n_envs, intervention_offset_m=INTERVENTION_OFFSET_M) if backend == "local" else None
+    try:
+        for name in GEFU_POLICIES + OTHER_POLICIES:
+            spec = load_policy_spec(name)
+            t0 = time.perf_counter()
+            result = evaluate_closed_loop(make_policy(spec, profile_name), CLOSED_LOOP_SCENARIOS, EPISODES, SEED, SECONDS,
+                                          n_envs=n_envs, out_dir=out_dir, policy_fp=policy_fingerprint(spec, profile_name),
+                                          pool=pool, backend=backend, progress=True)
+            if result["episodes_run"]:
+                clock.record(f"closed loop {name}", time.perf_counter() - t0)
+                _log(f"closed loop {name}: {result['episodes_run']} episodes driven")
+            else:
+                _log(f"closed loop {name}: up to date ({result['episodes_stored']} episodes in the store)")
+            results[name] = result
+    finally:
+        if pool is not None:
+            pool.close()
     return results
 
 
-def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --profile quick") -> Path:
+def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --profile quick",
+              backend: str = "local") -> Path:
     from gefu_sim.evaluation.compare import compare
     from gefu_sim.report import write_report  # the report reads this module's study settings
 
@@ -174,7 +186,7 @@ def reproduce(profile_name: str = "quick", command: str = "gefu-sim reproduce --
         cache_path = clock.run("data", sim_cache, profile_name)
     train_stage(profile_name, cache_path, clock)
     open_dir = open_loop_stage(profile_name, cache_path, clock)
-    closed = closed_loop_stage(profile_name, clock)
+    closed = closed_loop_stage(profile_name, clock, backend)
     names = list(GEFU_POLICIES + OTHER_POLICIES)
     compare(names, results / "closed_loop", DEFAULT_SCENARIOS)  # separate figures: the tracks' autonomy
     compare(names, results / "closed_loop", TRACK_SCENARIOS, stem="compare_tracks")  # scale is another

@@ -43,6 +43,17 @@ def number(kind: type = float, lo: float | None = None, hi: float | None = None,
     return parse
 
 
+def shard_arg(text: str) -> tuple[int, int]:
+    """argparse type for --shard I/N (1 ≤ I ≤ N): the I-th of N slices of the work list."""
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not I/N, e.g. 1/4") from None
+    if not 1 <= i <= n:
+        raise argparse.ArgumentTypeError(f"{text!r}: I must be in 1..N")
+    return i, n
+
+
 def parse_window_ms(text: str) -> float:
     t = text.strip().lower()
     try:

@@ -6,32 +6,50 @@ import argparse
 import json
 from pathlib import Path
 
-from gefu_sim.cli.common import load_spec, number, scenario_list
+from gefu_sim.cli.common import load_spec, number, scenario_list, shard_arg
 from gefu_sim.conventions import EVALUATION_SEED, MAX_EPISODE_S
 from gefu_sim.errors import UserError
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from gefu_sim.evaluation.closed_loop import HEADLINE, evaluate_closed_loop, format_table
-    from gefu_sim.pipeline import closed_loop_fingerprint, ensure_checkpoint, policy_fingerprint
+    from gefu_sim.pipeline import ensure_checkpoint, policy_fingerprint
     from gefu_sim.policies.base import make_policy
 
     spec = load_spec(args.policy)
     scenarios = scenario_list(args.scenarios)
     ensure_checkpoint(spec, args.profile, build=not args.no_build, progress=not args.json)
     policy = make_policy(spec, args.profile, trust_pickle=args.trust_pickle)
-    fp = closed_loop_fingerprint(policy_fingerprint(spec, args.profile), scenarios, args.episodes, args.seconds, args.seed)
     result = evaluate_closed_loop(policy, scenarios, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
                                   n_envs=args.envs, out_dir=Path(args.out_dir), videos=not args.no_video,
-                                  progress=not args.json, fingerprint=fp)
+                                  progress=not args.json, policy_fp=policy_fingerprint(spec, args.profile),
+                                  shard=args.shard, backend=args.backend, ray_address=args.ray_address)
     if args.json:
         print(json.dumps({"policy": spec.name, "episodes": args.episodes, "seed": args.seed,
+                          "episodes_stored": result["episodes_stored"], "episodes_requested": result["episodes_requested"],
                           "scenarios": result["scenarios"]}, default=float))
     else:
         print(format_table(result))
         print("headline: " + "; ".join(f"{s}: " + ", ".join(f"{k} {m[k]:.2f}" for k in HEADLINE)
                                        for s, m in result["scenarios"].items()))
-        print(f"wrote {args.out_dir}/{spec.name}.{{csv,json,md}} and videos/{spec.name}_<scenario>.mp4")
+        print(f"{result['episodes_stored']} of {result['episodes_requested']} episodes in "
+              f"{args.out_dir}/store/{spec.name}.jsonl; wrote {args.out_dir}/{spec.name}.{{csv,json,md}} "
+              f"and videos/{spec.name}_<scenario>.mp4")
+    return 0
+
+
+def _cmd_merge(args: argparse.Namespace) -> int:
+    from gefu_sim.evaluation.store import merge_stores, store_path
+
+    sources = [Path(s) for s in args.stores]
+    for s in sources:
+        if not s.is_file():
+            raise UserError(f"merge: {s} is not a store file; pass <out_dir>/store/<policy>.jsonl files")
+    out = Path(args.out) if args.out else store_path(Path(args.out_dir), sources[0].stem)
+    summary = merge_stores(sources, out)
+    print(f"wrote {summary['out']}: {summary['rows']} episodes from {summary['read']} read "
+          f"({summary['duplicates']} duplicates dropped); rerun `gefu-sim evaluate` with the unsharded settings "
+          f"to write its tables from it")
     return 0
 
 
@@ -91,6 +109,13 @@ def add_parsers(sub) -> None:
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
     p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing or stale checkpoint")
     p.add_argument("--no-video", action="store_true")
+    p.add_argument("--shard", type=shard_arg, default=(1, 1), metavar="I/N",
+                   help="run only the I-th of N deterministic slices of the (scenario, seed) list; merge the "
+                        "shards' stores with `gefu-sim merge`")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local: an env pool on this machine (default); ray: Ray actors (pip install gefu-sim[ray])")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster to join (default: RAY_ADDRESS if set, else a local Ray with this machine's cores)")
     p.add_argument("--trust-pickle", action="store_true",
                    help="allow an SB3 .zip agent, which loads through pickle and can run code (only from a source you trust)")
     p.add_argument("--out-dir", default="results/closed_loop")
@@ -101,6 +126,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--policies", default="aps,dvs,cmb,dbl,expert,sb3_ppo_state,straight")
     p.add_argument("--out-dir", default="results/closed_loop")
     p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("merge", help="merge per-episode stores (e.g. shards run on several machines) into one")
+    p.add_argument("stores", nargs="+", help="store files: <out_dir>/store/<policy>.jsonl")
+    p.add_argument("--out", default=None, help="merged file (default: <out-dir>/store/<first file's name>)")
+    p.add_argument("--out-dir", default="results/closed_loop")
+    p.set_defaults(func=_cmd_merge)
 
     p = sub.add_parser("policies", help="list the policy specs in policies/ and whether each is trained")
     p.add_argument("--json", action="store_true")

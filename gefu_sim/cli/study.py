@@ -11,7 +11,8 @@ from gefu_sim.cli.common import number
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from gefu_sim.reproduce import reproduce
 
-    path = reproduce(args.profile, command=f"gefu-sim reproduce --profile {args.profile}")
+    command = f"gefu-sim reproduce --profile {args.profile}" + (" --backend ray" if args.backend == "ray" else "")
+    path = reproduce(args.profile, command=command, backend=args.backend)
     print(f"wrote {path}")
     return 0
 
@@ -31,6 +32,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("reproduce", help="the whole study: data, training, open and closed loop, results/README.md")
     p.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="where the closed loop runs (ray: a local Ray, or the cluster in RAY_ADDRESS)")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")

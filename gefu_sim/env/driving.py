@@ -58,21 +58,33 @@ class GefuDrivingEnv(gym.Env):
         intervention_offset_m: when set, a lateral offset beyond it, leaving the road or a
         crash is an intervention: the car is re-centred and the episode goes on (NVIDIA's
         autonomy protocol); info["intervention"] and info["departure"] report it.
-        episode_s overrides the scenario's episode length."""
-        self.scenario = load_scenario(scenario)
-        if episode_s is not None:
-            if not 0 < episode_s <= MAX_EPISODE_S:
-                raise ConfigError(f"episode_s must be in (0, {MAX_EPISODE_S:g}] s, got {episode_s}")
-            self.scenario = dataclasses.replace(self.scenario, episode_s=float(episode_s))
+        episode_s overrides the scenario's episode length. reset(options={"scenario": ...,
+        "episode_s": ...}) reconfigures the env for another scenario (env pools reuse one env
+        process for a whole study)."""
         self.sensors = sensors
         self.intervention_offset_m = intervention_offset_m
-        self.task = task or self.scenario.task
-        if self.task not in STEERING_RANGE_RAD:
-            raise ConfigError(f"unknown task {self.task!r}; choose one of {', '.join(STEERING_RANGE_RAD)}")
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.return_events = return_events
+        self.inner = None
+        self._topdown_view = None
+        self._last = None
+        self._configure(scenario, episode_s, task)
+
+    def _configure(self, scenario, episode_s: float | None, task: str | None = None) -> None:
+        """Set the scenario (and episode length), its spaces and a fresh inner highway-env."""
+        sc = load_scenario(scenario)
+        if episode_s is not None:
+            if not 0 < episode_s <= MAX_EPISODE_S:
+                raise ConfigError(f"episode_s must be in (0, {MAX_EPISODE_S:g}] s, got {episode_s}")
+            sc = dataclasses.replace(sc, episode_s=float(episode_s))
+        task = task or sc.task
+        if task not in STEERING_RANGE_RAD:
+            raise ConfigError(f"unknown task {task!r}; choose one of {', '.join(STEERING_RANGE_RAD)}")
+        if self.inner is not None and sc == self.scenario and task == self.task:
+            return
+        self.scenario, self.task = sc, task
         self.max_steer_rad = STEERING_RANGE_RAD[self.task]
         cam = self.scenario.camera
         self.metadata = {**self.metadata, "render_fps": self.scenario.policy_hz}
@@ -83,9 +95,10 @@ class GefuDrivingEnv(gym.Env):
             }
         )
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        if self.inner is not None:
+            self._close_views()
+            self.inner.close()
         self.inner = self._make_inner()
-        self._topdown_view = None
-        self._last = None
 
     # ------------------------------------------------------------------ construction
     def _make_inner(self):
@@ -121,6 +134,8 @@ class GefuDrivingEnv(gym.Env):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        if options and ("scenario" in options or "episode_s" in options):
+            self._configure(options.get("scenario", self.scenario), options.get("episode_s"))
         sc = self.scenario
         seeds = self._episode_seeds()
         if self.task == "country_road":
@@ -204,11 +219,16 @@ class GefuDrivingEnv(gym.Env):
         return self.panel(obs, info)
 
     def close(self) -> None:
+        self._close_views()
+        self.inner.close()
+
+    def _close_views(self) -> None:
         if self._topdown_view is not None:
             self._topdown_view.close()
-        if getattr(self, "_renderer", None) is not None and isinstance(self._renderer, TopdownRenderer):
+            self._topdown_view = None
+        if isinstance(getattr(self, "_renderer", None), TopdownRenderer):
             self._renderer.close()
-        self.inner.close()
+        self._renderer = None
 
     # ------------------------------------------------------------------ privileged access
     def expert_action(self) -> np.ndarray:

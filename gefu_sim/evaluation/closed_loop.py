@@ -1,141 +1,136 @@
-"""The closed-loop runner (`gefu-sim evaluate`): a policy steers the car in every scenario,
-episodes vectorised over AsyncVectorEnv with batched inference, NVIDIA-style interventions;
-per-episode and aggregated lane-keeping metrics, tables and a rollout video per scenario."""
+"""The closed-loop runner (`gefu-sim evaluate`): a policy steers the car in every scenario.
+
+The work is the list of (scenario, seed) episodes; `--shard I/N` keeps a deterministic slice
+of it. Episodes already in the per-episode store (same policy fingerprint and settings) are
+skipped, the rest are driven by `rollout` on an env pool that serves the whole run (or on Ray
+actors, `backend="ray"`), and every finished episode is appended to the store at once. The
+tables, the JSON summary and `compare` are then computed from the store: an interrupted run
+loses only the episodes that were still running, and shards merge by concatenating stores.
+"""
 
 from __future__ import annotations
 
 import json
-import math
-import os
-from collections import defaultdict
-from functools import partial
+import sys
 from pathlib import Path
 
-import cv2
-import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.conventions import EVALUATION_SEED
-from gefu_sim.env.driving import STEERING_RANGE_RAD
-from gefu_sim.env.registration import make_env
-from gefu_sim.env.scenario import Scenario, load_scenario
-from gefu_sim.evaluation.closed_loop_metrics import aggregate, episode_metrics
-from gefu_sim.media import colour_events, gray_to_rgb, hstack_panels, label, write_video
-from gefu_sim.policies.base import EnvControl, Policy
+from gefu_sim.env.scenario import load_scenario
+from gefu_sim.evaluation.closed_loop_metrics import aggregate
+from gefu_sim.evaluation.pool import EnvPool, inference_threads
+from gefu_sim.evaluation.rollout import INTERVENTION_OFFSET_M, env_control, episode_steps, rollout
+from gefu_sim.evaluation.store import EpisodeKey, EpisodeStore, settings_fingerprint, store_path
+from gefu_sim.media import write_video
+from gefu_sim.policies.base import Policy
 
 DEFAULT_SCENARIOS = ("day", "dusk", "night", "tunnel", "glare", "fog", "stop_and_go", "fast")
 # highway-env's own tracks: tighter curves (radii down to 15 m) and no training data from them,
 # so they test what the country-road conditions cannot — transfer.
 TRACK_SCENARIOS = ("racetrack", "lane_keeping")
-INTERVENTION_OFFSET_M = 1.0
-VIDEO_SECONDS = 10.0  # rollout videos: the first 10 s of the first episode, at half resolution
-VIDEO_SCALE = 0.5
 HEADLINE = ("autonomy_pct", "mean_abs_offset_m", "in_lane_pct", "offroad_rate", "completion_pct")
+KEY_FIELDS = ("policy", "policy_fp", "scenario", "seed", "seconds", "settings_fp", "episode")
 
 
-def _steering_gauge(panel: np.ndarray, predicted_deg: float, expert_deg: float) -> np.ndarray:
-    """Draw the commanded (green) and the expert's (yellow) steering-wheel angles as needles."""
-    h = panel.shape[0]
-    centre, radius = (60, h - 12), 45
-    cv2.ellipse(panel, centre, (radius, radius), 0, 180, 360, (200, 200, 200), 1, cv2.LINE_AA)
-    for deg, colour in ((expert_deg, (255, 220, 0)), (predicted_deg, (0, 255, 0))):
-        a = math.radians(np.clip(deg, -180, 180) / 2)  # ±180° of wheel over the half circle; + = left
-        tip = (int(centre[0] - radius * math.sin(a)), int(centre[1] - radius * math.cos(a)))
-        cv2.line(panel, centre, tip, colour, 2, cv2.LINE_AA)
-    cv2.putText(panel, f"policy {predicted_deg:+.0f} deg", (112, h - 28), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 0), 1,
-                cv2.LINE_AA)
-    cv2.putText(panel, f"expert {expert_deg:+.0f} deg", (112, h - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 220, 0), 1,
-                cv2.LINE_AA)
-    return panel
-
-
-def video_panel(aps, dvs, topdown, scenario: str, policy: str, predicted_deg: float, expert_deg: float) -> np.ndarray:
-    left = _steering_gauge(label(gray_to_rgb(aps), f"APS {scenario} - {policy}"), predicted_deg, expert_deg)
-    return hstack_panels([left, label(colour_events(dvs), "DVS ON blue / OFF red"),
-                          label(np.ascontiguousarray(topdown), "top-down")], aps.shape[0])
-
-
-def env_control(sc: Scenario) -> EnvControl:
-    return EnvControl(sc.steering_ratio, STEERING_RANGE_RAD[sc.task], step_ms=1000.0 / sc.policy_hz,
-                      sensor_hw=(sc.camera.height, sc.camera.width))
-
-
-def run_scenario(policy: Policy, scenario: str, episodes: int, seed: int, seconds: float | None, n_envs: int,
-                 video: Path | None, bar: tqdm | None = None) -> list[dict]:
-    sc = load_scenario(scenario)
-    length_s = seconds or sc.episode_s
-    n = max(1, min(n_envs, episodes))
-    if n > 1:
-        # The env processes keep the cores busy; inference with several torch threads beside them
-        # oversubscribes the CPU, so the policy gets what the envs leave (at least one thread).
-        import torch
-
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) - n + 1))
-    fns = [partial(make_env, sc, intervention_offset_m=INTERVENTION_OFFSET_M, episode_s=length_s) for _ in range(n)]
-    envs = gym.vector.AsyncVectorEnv(fns) if n > 1 else gym.vector.SyncVectorEnv(fns)
-    control = env_control(sc)
-    steps = math.ceil(length_s * sc.policy_hz)
-    results = []
-    try:
-        for first in range(0, episodes, n):
-            obs, infos = envs.reset(seed=[seed + first + i for i in range(n)])
-            policy.reset(control, n)
-            traj = [defaultdict(list) for _ in range(n)]
-            frames = [] if (video is not None and first == 0) else None
-            for _ in range(steps):
-                actions = policy.act(obs, infos)
-                expert_deg = np.asarray(infos["expert_steering_wheel_deg"], float)  # for the state acted on
-                obs, _, _, _, infos = envs.step(actions)
-                for i in range(n):
-                    t = traj[i]
-                    t["offset_m"].append(infos["lateral_offset_m"][i])
-                    t["lane_width_m"].append(infos["lane_width_m"][i])
-                    t["distance_m"].append(infos["distance_m"][i])
-                    t["intervention"].append(bool(infos["intervention"][i]))
-                    t["departure"].append(infos["departure"][i] or "")
-                    t["wheel_deg"].append(policy.predicted_wheel_deg[i])
-                    t["expert_wheel_deg"].append(expert_deg[i])
-                if frames is not None and len(frames) < VIDEO_SECONDS * sc.policy_hz:
-                    top = envs.call("topdown_image")[0]
-                    panel = video_panel(obs["aps"][0], obs["dvs"][0], top, sc.name, policy.name,
-                                        float(policy.predicted_wheel_deg[0]), float(expert_deg[0]))
-                    frames.append(cv2.resize(panel, None, fx=VIDEO_SCALE, fy=VIDEO_SCALE, interpolation=cv2.INTER_AREA))
-                if bar is not None:
-                    bar.update(min(n, episodes - first))
-            for i in range(min(n, episodes - first)):
-                m = episode_metrics({k: np.asarray(v) for k, v in traj[i].items()}, 1.0 / sc.policy_hz)
-                results.append({"scenario": sc.name, "episode": first + i, "seed": seed + first + i, **m})
-            if frames:
-                write_video(video, frames, fps=sc.policy_hz)
-    finally:
-        envs.close()
-    return results
+def work_list(scenarios, episodes: int, seed: int, shard: tuple[int, int] = (1, 1)) -> list[tuple[str, int]]:
+    """The (scenario, seed) episodes of a run, scenario-major; shard (I, N) keeps every N-th
+    from the I-th, so N shards partition the list whatever N is."""
+    items = [(name, seed + e) for name in scenarios for e in range(episodes)]
+    i, n = shard
+    return [item for k, item in enumerate(items) if k % n == i - 1]
 
 
 def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 2, seed: int = EVALUATION_SEED,
                          seconds: float | None = 15.0, n_envs: int = 2, out_dir: Path | None = Path("results/closed_loop"),
-                         videos: bool = True, progress: bool = True, fingerprint: str | None = None) -> dict:
-    scenarios = list(scenarios)
-    for name in scenarios:  # fail on a bad name, or inputs the policy cannot take, before any work
-        policy.check(env_control(load_scenario(name)))
-    total = sum(episodes * math.ceil((seconds or load_scenario(s).episode_s) * load_scenario(s).policy_hz) for s in scenarios)
-    bar = tqdm(total=total, desc=f"evaluate {policy.name}", unit="step", disable=not progress)
-    per_episode, summary = [], {}
-    for name in scenarios:
-        video = out_dir / "videos" / f"{policy.name}_{name}.mp4" if (videos and out_dir is not None) else None
-        rows = run_scenario(policy, name, episodes, seed, seconds, n_envs, video, bar)
-        per_episode += rows
-        summary[name] = aggregate([{k: v for k, v in r.items() if k not in ("scenario", "episode", "seed")} for r in rows])
+                         videos: bool = True, progress: bool = True, policy_fp: str | None = None,
+                         shard: tuple[int, int] = (1, 1), pool: EnvPool | None = None, backend: str = "local",
+                         ray_address: str | None = None) -> dict:
+    """Drive `episodes` episodes (seeds seed, seed+1, …) per scenario and summarise them.
+
+    out_dir None keeps everything in memory (no store, no files). policy_fp identifies the
+    policy in the store (default: its name, enough for weightless policies). pool: an env pool
+    to reuse (default: one made here and closed at the end). Returns the summary dict that
+    `<out_dir>/<policy>.json` holds.
+    """
+    scs = {name: load_scenario(name) for name in scenarios}
+    for sc in scs.values():  # a bad name, or inputs the policy cannot take, fail before any work
+        policy.check(env_control(sc))
+    policy_fp = policy_fp or policy.name
+    settings = {name: settings_fingerprint(sc, INTERVENTION_OFFSET_M) for name, sc in scs.items()}
+
+    def key(item) -> EpisodeKey:
+        return EpisodeKey(policy_fp, item[0], item[1], seconds, settings[item[0]])
+
+    store = EpisodeStore(store_path(out_dir, policy.name)) if out_dir is not None else None
+    memory: dict[EpisodeKey, dict] = {}
+    todo = [item for item in work_list(scenarios, episodes, seed, shard) if store is None or key(item) not in store]
+    total = sum(episode_steps(scs[name], seconds) for name, _ in todo)
+    bar = tqdm(total=total, desc=f"evaluate {policy.name}", unit="step", disable=not progress or not todo)
+
+    def keep(row: dict) -> None:
+        row = {"policy": policy.name, "policy_fp": policy_fp, "seconds": seconds,
+               "settings_fp": settings[row["scenario"]], "episode": row["seed"] - seed, **row}
+        if store is not None:
+            store.append(row)
+        memory[EpisodeKey.of(row)] = row
+
+    if todo and backend == "ray":
+        from gefu_sim.evaluation.ray_backend import run_on_ray
+
+        for row in run_on_ray(policy, scs, todo, seconds, n_envs, ray_address, on_step=bar.update):
+            keep(row)
+    elif todo:
+        _run_local(policy, scs, todo, seed, seconds, n_envs, pool, out_dir if videos else None, keep, bar)
     bar.close()
-    result = {"policy": policy.name, "fingerprint": fingerprint, "episodes": episodes, "seed": seed, "seconds": seconds,
-              "intervention_offset_m": INTERVENTION_OFFSET_M,
+    rows = store.rows if store is not None else memory
+    per_episode = [_flat(rows[key(item)]) for item in work_list(scenarios, episodes, seed) if key(item) in rows]
+    summary = {}
+    for name in scenarios:
+        mine = [{k: v for k, v in r.items() if k not in KEY_FIELDS} for r in per_episode if r["scenario"] == name]
+        if mine:
+            summary[name] = aggregate(mine)
+    result = {"policy": policy.name, "policy_fp": policy_fp, "episodes": episodes, "seed": seed, "seconds": seconds,
+              "intervention_offset_m": INTERVENTION_OFFSET_M, "settings_fp": settings,
+              "episodes_requested": episodes * len(scenarios), "episodes_stored": len(per_episode),
+              "episodes_run": len(todo),
               "scenarios": {s: {k: v["mean"] for k, v in m.items()} for s, m in summary.items()},
               "intervals": summary, "per_episode": per_episode}
-    if out_dir is not None:
+    if out_dir is not None and per_episode:
         write_reports(result, out_dir)
     return result
+
+
+def _flat(row: dict) -> dict:
+    return {k: row[k] for k in ("scenario", "episode", "seed")} | {k: v for k, v in row.items() if k not in KEY_FIELDS}
+
+
+def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs: int, pool: EnvPool | None,
+               video_dir: Path | None, keep, bar) -> None:
+    """Drive the remaining episodes on an env pool, scenario by scenario."""
+    biggest = max(sum(1 for name, _ in todo if name == s) for s in scs)
+    own = pool is None
+    pool = pool or EnvPool(min(n_envs, biggest), intervention_offset_m=INTERVENTION_OFFSET_M)
+    if "torch" in sys.modules:  # inference beside the env processes gets the cores they leave
+        import torch
+
+        torch.set_num_threads(inference_threads(pool.n))
+    try:
+        for name, sc in scs.items():
+            seeds = [s for n, s in todo if n == name]
+            if not seeds:
+                continue
+            filmed = video_dir is not None and seeds[0] == seed  # the scenario's first episode
+            frames = [] if filmed else None
+            for row in rollout(policy, sc, seeds, seconds, pool, film=frames, on_step=bar.update):
+                keep(row)
+            if frames:
+                write_video(video_dir / "videos" / f"{policy.name}_{name}.mp4", frames, fps=sc.policy_hz)
+    finally:
+        if own:
+            pool.close()
 
 
 def format_table(result: dict) -> str:
@@ -164,5 +159,7 @@ def write_reports(result: dict, out_dir: Path) -> None:
     atomic_write_text(out_dir / f"{name}.json", json.dumps(result, indent=1, default=float))
     md = (f"# Closed loop: {name}\n\n{result['episodes']} episodes of {result['seconds']} s per scenario, seeds from "
           f"{result['seed']}; interventions at |offset| > {result['intervention_offset_m']} m (re-centred, episode goes "
-          f"on); ± = half-width of the 95 % t-interval over episodes.\n\n{format_table(result)}\n")
+          f"on); ± = half-width of the 95 % t-interval over episodes. Computed from the per-episode store "
+          f"(`store/{name}.jsonl`): {result['episodes_stored']} of {result['episodes_requested']} episodes."
+          f"\n\n{format_table(result)}\n")
     atomic_write_text(out_dir / f"{name}.md", md)

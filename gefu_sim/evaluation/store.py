@@ -1,0 +1,128 @@
+"""The per-episode store: every finished closed-loop episode, one JSON line, appended at once.
+
+One file per policy (`<out_dir>/store/<policy>.jsonl`). A row is keyed by what produced it:
+(policy fingerprint, scenario, seed, seconds, settings fingerprint) — the policy fingerprint
+hashes the spec and the checkpoint's bytes, the settings fingerprint the scenario's content,
+the intervention rule and the rollout's version — so changed weights or settings never mix
+with old rows, a rerun skips what is stored (resume), and stores written on other machines
+merge by concatenation. Tables, plots, `compare` and the study report are computed from it.
+
+A crash can lose only the episodes still running: each row is one `append_line` (a single
+O_APPEND write, fsynced). A torn last line is detected when read (not valid JSON, or no
+newline) and dropped with a warning; identical rows are deduplicated; rows with one key but
+different values (runs that are not reproducible across machines) keep the first, and say so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from gefu_sim.atomic import append_line, atomic_write_text
+from gefu_sim.env.scenario import Scenario
+
+# Bump when the rollout or its metrics change meaning: old rows then stop matching.
+ROLLOUT_VERSION = 1
+
+
+def warn(message: str) -> None:
+    print(f"gefu-sim: warning: {message}", file=sys.stderr)
+
+
+def settings_fingerprint(sc: Scenario, intervention_offset_m: float | None) -> str:
+    """Identity of the conditions an episode ran under: the scenario's content (not where its
+    file lies), the intervention rule, the rollout's version."""
+    content = {k: v for k, v in dataclasses.asdict(sc).items() if k != "source"}
+    key = json.dumps({"scenario": content, "intervention_offset_m": intervention_offset_m,
+                      "rollout_version": ROLLOUT_VERSION}, sort_keys=True, default=str)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True, order=True)
+class EpisodeKey:
+    policy_fp: str
+    scenario: str
+    seed: int
+    seconds: float | None
+    settings_fp: str
+
+    @classmethod
+    def of(cls, row: dict) -> EpisodeKey:
+        return cls(row["policy_fp"], row["scenario"], int(row["seed"]), row["seconds"], row["settings_fp"])
+
+
+def store_path(out_dir: Path, policy: str) -> Path:
+    return Path(out_dir) / "store" / f"{policy}.jsonl"
+
+
+def read_rows(path: Path) -> dict[EpisodeKey, dict]:
+    """The rows of one store file by key; torn or corrupt lines are dropped with a warning."""
+    rows: dict[EpisodeKey, dict] = {}
+    if not path.exists():
+        return rows
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    conflicts = 0
+    for n, raw in enumerate(lines, 1):
+        if not raw.strip():
+            continue
+        torn = n == len(lines)  # the last piece has no newline: a write cut short
+        try:
+            row = json.loads(raw) if not torn else None
+            key = EpisodeKey.of(row) if row is not None else None
+        except (ValueError, KeyError, TypeError):
+            row = key = None
+        if row is None:
+            warn(f"{path}:{n}: {'truncated' if torn else 'unreadable'} row dropped (an interrupted write); "
+                 "its episode runs again")
+            continue
+        if key in rows:
+            conflicts += rows[key] != row
+            continue
+        rows[key] = row
+    if conflicts:
+        warn(f"{path}: {conflicts} episode(s) stored twice with different values (not reproducible across the "
+             "machines that ran them); the first of each is kept")
+    return rows
+
+
+class EpisodeStore:
+    """Append-only rows of one policy's episodes."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.rows = read_rows(self.path)
+
+    def __contains__(self, key: EpisodeKey) -> bool:
+        return key in self.rows
+
+    def append(self, row: dict) -> None:
+        key = EpisodeKey.of(row)
+        if key in self.rows:
+            return
+        append_line(self.path, json.dumps(row, default=float, allow_nan=True))
+        self.rows[key] = row
+
+
+def merge_stores(sources: list[Path], out: Path) -> dict:
+    """Concatenate store files into `out` (deduplicated, in key order); returns counts."""
+    merged: dict[EpisodeKey, dict] = {}
+    total = 0
+    for src in sources:
+        rows = read_rows(Path(src))
+        total += len(rows)
+        for key, row in rows.items():
+            if key in merged and merged[key] != row:
+                warn(f"{src}: episode {key.scenario} seed {key.seed} differs from an earlier store's; the first is kept")
+            merged.setdefault(key, row)
+    text = "".join(json.dumps(merged[k], default=float) + "\n" for k in sorted(merged, key=_sort_key))
+    atomic_write_text(out, text)
+    return {"out": str(out), "rows": len(merged), "read": total, "duplicates": total - len(merged)}
+
+
+def _sort_key(key: EpisodeKey):
+    return (key.policy_fp, key.scenario, key.seed, -1.0 if key.seconds is None else key.seconds, key.settings_fp)
