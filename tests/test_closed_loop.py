@@ -1,7 +1,9 @@
 """Closed loop: metrics on hand-made trajectories, expert and straight policies, the
 evaluate command end to end on a tiny checkpoint, SB3 baseline, bad input."""
 
+import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +15,7 @@ from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
 from gefu_sim.evaluation.closed_loop_metrics import aggregate, episode_metrics, paired_difference
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import train_policy
-from gefu_sim.policies.base import EnvControl, ExpertPolicy, StraightPolicy
+from gefu_sim.policies.base import EnvControl, ExpertPolicy, GefuPolicy, Policy, StraightPolicy
 from gefu_sim.policies.specs import PolicySpec
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -85,6 +87,167 @@ def test_straight_policy_leaves_the_lane_on_curved_roads():
     assert m["interventions"] >= 3 and m["autonomy_pct"] < 50 and m["expert_rmse_deg"] > 20
 
 
+def test_metrics_rank_the_expert_above_zero_steering_on_every_paired_episode():
+    # seeds 101, 102 start the racetrack on its b→c curve: zero steering fails within 3 s
+    runs = {p.name: evaluate_closed_loop(p, ["racetrack"], episodes=2, seed=101, seconds=3, n_envs=1, out_dir=None,
+                                         progress=False)["per_episode"] for p in (ExpertPolicy(), StraightPolicy())}
+    expert, straight = runs["expert"], runs["straight"]
+    assert [r["seed"] for r in expert] == [r["seed"] for r in straight] == [101, 102]
+    for e, s in zip(expert, straight):
+        assert e["interventions"] == 0 and s["interventions"] >= 2, (e["seed"], s["interventions"])
+        assert e["autonomy_pct"] == 100 and s["autonomy_pct"] < 0
+        assert e["mean_abs_offset_m"] < 0.9 * s["mean_abs_offset_m"], (e["seed"], e["mean_abs_offset_m"],
+                                                                        s["mean_abs_offset_m"])
+        assert e["expert_rmse_deg"] < 1e-3 and s["expert_rmse_deg"] > 20  # the expert's own, through float32 actions
+    assert paired_difference(expert, straight, "autonomy_pct")["lo"] > 0  # decided from 2 pairs
+
+
+class _SensorAndStatePolicy(Policy):
+    """Steers from each env's infos and sensors (half the expert's correction plus a pull to
+    the right in proportion to the APS brightness, enough to leave the lane now and then), so
+    obs or infos routed to the wrong env, or state left over from an env's previous episode,
+    would change the episodes."""
+
+    name = "sensor_and_state"
+
+    def act(self, obs, infos):
+        brightness = np.asarray(obs["aps"], np.float64).mean(axis=(1, 2)) / 255
+        action = 0.5 * np.asarray(infos["expert_action"], np.float64).reshape(-1) + 0.6 * brightness
+        return self._commit(np.clip(action, -1, 1).astype(np.float32).reshape(-1, 1))
+
+
+def test_parallel_env_processes_give_the_same_episodes_as_one_env_in_process():
+    import torch
+
+    from gefu_sim.evaluation import pool as pool_mod
+
+    policy, made = _SensorAndStatePolicy(), []
+
+    class CountingPool(pool_mod.EnvPool):
+        def __init__(self, n, **kwargs):
+            made.append(n)
+            super().__init__(n, **kwargs)
+
+    threads = torch.get_num_threads()  # the runner sets torch's process-wide thread count beside env processes
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr("gefu_sim.evaluation.closed_loop.EnvPool", CountingPool)
+            # one env in this process, reused for every episode and first driving another scenario
+            one = evaluate_closed_loop(policy, ["lane_keeping", "racetrack"], episodes=3, seed=101, seconds=1.5,
+                                       n_envs=1, out_dir=None, progress=False)["per_episode"]
+            # two env processes: rounds of seeds (101, 102) then (103,) alone
+            two = evaluate_closed_loop(policy, ["racetrack"], episodes=3, seed=101, seconds=1.5, n_envs=2,
+                                       out_dir=None, progress=False)["per_episode"]
+    finally:
+        torch.set_num_threads(threads)
+    assert made == [1, 2]
+    one = [r for r in one if r["scenario"] == "racetrack"]
+    assert [r["seed"] for r in one] == [r["seed"] for r in two] == [101, 102, 103]
+    assert sum(r["interventions"] for r in one) > 0  # the policy leaves the lane: the re-centring runs too
+    for a, b in zip(one, two):
+        assert a.keys() == b.keys() and all(same_value(a[k], b[k]) for k in a), (a, b)
+
+
+class _ExpertDrivenModelInputs(GefuPolicy):
+    """GefuPolicy's own input path (window_counts → GefuModel.inputs, with the cache's event
+    scaling) recorded at every step, while the expert steers: it then drives the recording's
+    trajectory and sees the same frames."""
+
+    def __init__(self, spec, event_scaling, window_ms: float) -> None:
+        from gefu_sim.policies.gefu_model import GefuModel
+
+        self.name, self.checkpoint, self.seen = "expert_driven_inputs", Path("none"), []
+        model = GefuModel.__new__(GefuModel)  # no network: only the preprocessing is under test
+        model.spec, model.event_scaling, model.window_ms, model.meta = spec, event_scaling, window_ms, {}
+        model.predict_deg = lambda x: self.seen.append(x.copy()) or np.zeros(len(x))
+        self.model = model
+
+    def act(self, obs, infos):
+        self._expert = np.asarray(infos["expert_action"], np.float32).reshape(-1, 1)
+        return super().act(obs, infos)
+
+    def _commit(self, actions):
+        return super()._commit(self._expert)
+
+
+def test_closed_loop_feeds_a_model_the_inputs_the_cache_holds_for_the_same_frame(tmp_path):
+    from gefu_sim.data.cache import Cache, build_cache
+    from gefu_sim.data.collect import record_scenario
+    from gefu_sim.data.protocol import ProtocolConfig
+    from gefu_sim.data.torch_dataset import CacheDataset
+    from gefu_sim.env.scenario import load_scenario
+    from gefu_sim.sensors.inputs import InputSpec
+
+    # racetrack: a fixed track (the country road's length follows the episode length, which the
+    # recorder and the closed loop set differently). No DART noise: the expert drives both.
+    sc = load_scenario("racetrack")
+    step_ms = 1000.0 / sc.policy_hz
+    record_scenario("racetrack", 1.0, tmp_path / "rec.hdf5", seed=3, noise_std=0.0, progress=False)  # 6.4 s, 1 chunk
+    build_cache([tmp_path / "rec.hdf5"], tmp_path / "cache.h5", ProtocolConfig(window_ms=step_ms, keep_fraction=1.0),
+                progress=False)
+    cache = Cache(tmp_path / "cache.h5")
+    spec = InputSpec("cmb")  # ON, OFF, grayscale: both sensors
+    dataset = CacheDataset(cache, np.arange(len(cache)), spec)
+    policy = _ExpertDrivenModelInputs(spec, cache.event_scaling, step_ms)
+    rows = evaluate_closed_loop(policy, ["racetrack"], episodes=1, seed=3, seconds=2.0, n_envs=1, out_dir=None,
+                                progress=False)["per_episode"]
+    assert rows[0]["interventions"] == 0 and len(policy.seen) == 40
+    problems = {"ON": [], "OFF": [], "APS": []}
+    for step in range(1, 40):  # step k acts on the obs at k·50 ms: events of the window ending then, APS at then
+        t_s = step * step_ms / 1000
+        (i,) = np.flatnonzero(np.isclose(cache.t_s, t_s))  # the cache sample whose window ends at t_s
+        closed, cached = policy.seen[step][0], dataset[int(i)][0].numpy()
+        following = dataset[int(i) + 1][0].numpy()
+        for c, channel in enumerate(problems):
+            if not np.array_equal(closed[c], cached[c]):
+                n_px = int(np.sum(closed[c] != cached[c]))
+                problems[channel].append(f"{t_s:.2f} s ({n_px} px" + (", = next sample)" if np.array_equal(
+                    closed[c], following[c]) else ")"))
+    assert not any(problems.values()), "; ".join(f"{ch} differs at {len(p)} of 39 steps: {', '.join(p[:4])}"
+                                                 for ch, p in problems.items() if p)
+
+
+def same_value(a, b) -> bool:
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+
+def check_reports(printed: dict, out_dir: Path, name: str, scenarios, episodes: int, seconds: float, seed: int) -> None:
+    """The values `gefu-sim evaluate` wrote: one CSV row per (scenario, seed) in order, each
+    episode as long as asked, scores in range, the JSON's and the printed means equal to the
+    means of the CSV's rows (which keep 6 significant digits), an H.264 video per scenario."""
+    import av
+
+    from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
+    from gefu_sim.evaluation.rollout import VIDEO_SECONDS
+    from gefu_sim.media import video_codec
+
+    with (out_dir / f"{name}.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    report = json.loads((out_dir / f"{name}.json").read_text())
+    assert [(r["scenario"], int(r["seed"])) for r in rows] == [(s, seed + i) for s in scenarios for i in range(episodes)]
+    assert len(report["per_episode"]) == len(rows) == len(scenarios) * episodes
+    for r in rows:
+        v = {k: float(x) for k, x in r.items() if k != "scenario"}
+        assert v["elapsed_s"] == seconds
+        assert v["autonomy_pct"] <= 100 and v["interventions"] >= 0
+        assert v["autonomy_pct"] == pytest.approx(100 * (1 - INTERVENTION_PENALTY_S * v["interventions"] / seconds), abs=1e-3)
+        assert 0 <= v["in_lane_pct"] <= 100 and 0 <= v["completion_pct"] <= 100 and v["offroad"] in (0.0, 1.0)
+        assert 0 <= v["survival_s"] <= seconds and v["mean_abs_offset_m"] <= v["rms_offset_m"] + 1e-6
+    for s in scenarios:
+        mine = [r for r in rows if r["scenario"] == s]
+        means = report["scenarios"][s]
+        assert set(means) == set(printed["scenarios"][s])
+        for key, mean in means.items():
+            assert same_value(mean, printed["scenarios"][s][key]), (s, key)
+            column = np.array([float(r[key if key in r else key.replace("_rate", "")]) for r in mine])
+            expected = float(np.mean(column[np.isfinite(column)])) if np.isfinite(column).any() else math.nan
+            assert mean == pytest.approx(expected, rel=1e-5, abs=1e-9, nan_ok=True), (s, key)
+        video = out_dir / "videos" / f"{name}_{s}.mp4"
+        assert video_codec(video) == "h264"
+        with av.open(str(video)) as container:  # the first episode, one frame per 50 ms policy step
+            assert sum(1 for _ in container.decode(video=0)) == round(min(seconds, VIDEO_SECONDS) * 20)
+
+
 def test_evaluate_end_to_end_on_a_tiny_checkpoint(tiny_cache, tmp_path):  # noqa: F811
     ckpt = tmp_path / "tiny.safetensors"
     train_policy(PolicySpec(name="tiny", type="gefu", description="t", strategy="cmb"), tiny_cache,
@@ -102,6 +265,7 @@ def test_evaluate_end_to_end_on_a_tiny_checkpoint(tiny_cache, tmp_path):  # noqa
     for suffix in ("csv", "json", "md"):
         assert (tmp_path / "cl" / f"tiny.{suffix}").exists()
     assert (tmp_path / "cl" / "videos" / "tiny_day.mp4").stat().st_size > 1000
+    check_reports(out, tmp_path / "cl", "tiny", ("day", "night"), episodes=2, seconds=1.5, seed=100)
     r = run_cli("compare", "--policies", str(spec), "--out-dir", str(tmp_path / "cl"))
     assert r.returncode == 0 and (tmp_path / "cl" / "compare.png").exists()
     # a spec whose strategy does not match its checkpoint

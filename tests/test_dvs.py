@@ -116,6 +116,52 @@ def test_shot_noise_rate_and_balance():
     assert abs(n_bright - expected / 4) < 4 * math.sqrt(expected / 4)
 
 
+def _on_off(emu, frames, t0_us, dt_us=10_000):
+    on = off = 0
+    for k, frame in enumerate(frames, 1):
+        p = emu.step(frame, t0_us + k * dt_us)["p"]
+        on, off = on + int(p.sum()), off + int(p.size - p.sum())
+    return on, off
+
+
+@pytest.mark.parametrize("level", [0.5, 1e-3])  # day-like (full bandwidth) and night-like irradiance
+def test_davis346_standstill_stays_at_its_noise_floor(level):
+    """A static textured scene through the davis346 preset, 10 ms frames. Expected counts, each
+    held to 4 Poisson standard deviations (the fixed seed makes the check deterministic):
+    - shot noise, pixel i: S_i = shot_noise_rate_hz·(1 − 0.75·min(I_i/cutoff_full_level, 1)),
+      half ON, half OFF;
+    - leak (ON only), pixel i at R_i Hz: none in the first second, since reset() puts every
+      reference at its pixel's level and the fastest pixel needs 1/max R_i > 1 s to leak one
+      threshold. Once steady, a shot-noise event resets the reference too, so a leak event only
+      comes if no shot event fell in the 1/R_i before it: L_i = S_i·e^(−S_i/R_i)/(1 − e^(−S_i/R_i))
+      (renewal rate), well below R_i (at this light the configured 0.1 Hz gives ~0.025 / ~0 Hz).
+    And far below what a moving scene of the same texture gives."""
+    cfg = DVSConfig.preset("davis346")
+    w, h = 346, 260
+    rng = np.random.default_rng(0)
+    frame = (level * rng.uniform(0.5, 1.5, (h, w))).astype(np.float32)
+    emu = DVSEmulator(w, h, cfg, seed=0)
+    emu.reset(frame, 0)
+    shot = cfg.shot_noise_rate_hz * (1 - 0.75 * np.minimum(frame / cfg.cutoff_full_level, 1.0))
+    leak = (emu._leak_per_s / emu.pos_threshold).astype(float)  # the per-pixel rates the emulator drew
+    assert 1 / leak.max() > 1.0 and leak.mean() == pytest.approx(cfg.leak_rate_hz, rel=0.05)
+    near = lambda n, expected: abs(n - expected) < 4 * math.sqrt(expected)  # noqa: E731
+
+    on, off = _on_off(emu, [frame] * 100, 0)  # the first second: shot noise alone
+    assert near(on, shot.sum() / 2) and near(off, shot.sum() / 2), (on, off, shot.sum() / 2)
+    _on_off(emu, [frame] * 1900, 1_000_000)  # to 20 s: the leak phases spread out
+    on, off = _on_off(emu, [frame] * 200, 20_000_000)  # 2 s at steady state
+    steady_leak = shot * np.exp(-shot / leak) / -np.expm1(-shot / leak)
+    assert near(off, shot.sum()) and near(on, shot.sum() + 2 * steady_leak.sum()), (on, off, steady_leak.sum())
+    assert steady_leak.mean() < 0.5 * cfg.leak_rate_hz
+    static_rate_hz = (on + off) / 2.0 / (w * h)
+
+    moving = DVSEmulator(w, h, cfg, seed=0)
+    moving.reset(frame, 0)
+    on, off = _on_off(moving, [np.roll(frame, k, axis=1) for k in range(1, 21)], 0)  # 1 px per 10 ms
+    assert static_rate_hz < 0.02 * (on + off) / 0.2 / (w * h)  # night: ~0.9 vs ~80 Hz per pixel
+
+
 def test_moving_edge_timing():
     """A bright edge advancing at v px/s, area-sampled: first event per column at t_x + offset."""
     w, h, v = 40, 2, 200.0  # px/s; 1 px per 5 ms, frames every 1 ms (0.2 px per frame)

@@ -48,6 +48,16 @@ def test_gymnasium_and_sb3_env_checkers(task):
     check_env(env.unwrapped, skip_render_check=False)
     with pytest.warns(UserWarning):  # SB3 notes the 2-D "aps" image; it is not an error
         sb3_check_env(env.unwrapped)
+    u = env.unwrapped
+    obs, _ = u.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = u.step(u.expert_action())
+    assert u.observation_space.contains(obs)
+    aps = obs["aps"].astype(float)
+    assert aps.std() > 20 and 40 < aps.mean() < 220  # a rendered road (offscreen SDL), not a blank frame
+    assert obs["dvs"].sum() > 1000  # the car drives: the scene changes
+    topdown = u.render()[24:, -u.scenario.camera.width:].astype(float)  # the panel's last third, below its caption
+    assert topdown.std() > 5 and 0.001 < np.mean(topdown == 255) < 0.2  # white lane lines on the road
     env.close()
 
 
@@ -90,6 +100,30 @@ def test_vector_env_runs_async():
     assert obs["aps"].shape == (2, 260, 346) and obs["dvs"].shape == (2, 2, 260, 346)
     obs, *_ = envs.step(np.zeros((2, 1), np.float32))
     envs.close()
+    assert envs.observation_space.contains(obs)
+    assert not np.array_equal(obs["aps"][0], obs["aps"][1])  # seeds 0 and 1: two different roads
+    for i in range(2):  # each sub-process is the single env with its own seed, bit for bit
+        single = make_env(sc)
+        single.reset(seed=i)
+        one, *_ = single.step(np.zeros(1, np.float32))
+        np.testing.assert_array_equal(obs["aps"][i], one["aps"])
+        np.testing.assert_array_equal(obs["dvs"][i], one["dvs"])
+        assert one["dvs"].sum() > 1000
+
+
+def test_lateral_offset_and_wheel_angle_follow_the_steering_sign():
+    # day starts on an 80 m straight: steering alone moves the car off the lane centre
+    for action, iso_sign in ((-0.5, 1.0), (0.5, -1.0), (0.0, 0.0)):  # highway-env's − is a left turn, ISO +
+        env = make_env("day", sensors=False)
+        env.reset(seed=0)
+        for _ in range(10):  # 0.5 s at 70 km/h
+            _, _, _, _, info = env.step(np.array([action], np.float32))
+        assert np.sign(info["steering_wheel_deg"]) == iso_sign
+        assert np.sign(info["heading_error_rad"]) == iso_sign
+        if iso_sign:
+            assert np.sign(info["lateral_offset_m"]) == iso_sign and abs(info["lateral_offset_m"]) > 0.5
+        else:
+            assert abs(info["lateral_offset_m"]) < 1e-6
 
 
 def test_straight_lane_markings_converge_at_the_vanishing_point():

@@ -90,7 +90,35 @@ def test_checkpoint_round_trip_and_mismatch_errors(tmp_path):
         load_checkpoint(tmp_path / "m.safetensors", backbone="resnet50")
     with pytest.raises(CheckpointError, match="not found"):
         load_checkpoint(tmp_path / "missing.safetensors")
-    assert b"pickle" not in (tmp_path / "m.safetensors").read_bytes()[:200]
+
+
+def test_checkpoint_loads_without_pickle_and_round_trips_exactly(tmp_path, monkeypatch):
+    import pickle
+
+    from gefu_sim.models.checkpoint import FORMAT
+
+    torch.manual_seed(1)
+    model = build_model("gefu1", "resnet18")
+    with torch.no_grad():  # every tensor, buffers included, away from its init: a skipped load cannot pass
+        for v in model.state_dict().values():
+            v.copy_(torch.randint_like(v, 1000, 10**6) if not v.is_floating_point() else torch.randn_like(v))
+    meta = {"architecture": "gefu1", "backbone": "resnet18", "strategy": "cmb", "window_ms": 50.0,
+            "label_scaling": {"mean_deg": -1.25, "std_deg": 7.5}, "conditions": ["day", "night"], "note": "° ü"}
+    save_checkpoint(tmp_path / "m.safetensors", model, meta)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a checkpoint load went through pickle")
+
+    for target, name in ((pickle, "loads"), (pickle, "load"), (pickle, "Unpickler"), (torch, "load"),
+                         (torch.serialization, "load")):
+        monkeypatch.setattr(target, name, refuse)
+    loaded, loaded_meta = load_checkpoint(tmp_path / "m.safetensors", strategy="cmb")
+    saved, got = model.state_dict(), loaded.state_dict()
+    assert saved.keys() == got.keys()
+    for k in saved:
+        assert saved[k].dtype == got[k].dtype and torch.equal(saved[k], got[k]), k
+    assert {k: loaded_meta[k] for k in meta} == meta and loaded_meta["format"] == FORMAT
+    assert json.loads((tmp_path / "m.json").read_text()) == loaded_meta  # the readable copy says the same
 
 
 def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch):

@@ -38,11 +38,17 @@ BATCH = 256
 CHUNK = 32
 
 
+# Version 2: windows are (t, t + w] (a window owns the events and the APS frame stamped at its
+# end, as a closed-loop step does); version 1 paired each window's events with the frame of
+# its start. Caches and checkpoints built on version 1 are rebuilt (their fingerprint differs).
+WINDOW_VERSION = 2
+
+
 def fingerprint(paths: list[Path], cfg: ProtocolConfig, crop_px: int) -> str:
     """Identity of a cache's inputs: the protocol, the crop and each source's name, size and
     modification time (make's and rsync's quick check). The folder is left out so that a
     checkout moved or renamed with its data (mv, cp -a) keeps its cache and checkpoints."""
-    h = hashlib.sha256(cfg.to_json().encode() + str(crop_px).encode())
+    h = hashlib.sha256(cfg.to_json().encode() + str(crop_px).encode() + f"windows v{WINDOW_VERSION}".encode())
     for p in paths:
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())

@@ -214,8 +214,11 @@ class RawRecording:
                     yield "frame", (t_frame + wrap, image), offset
 
     def iter_windows(self, window_us: int, t_start_us: int | None = None) -> Iterator[Window]:
-        """Consecutive windows [t, t + window_us) in device time, from the first event (or
-        t_start_us), with their events and the APS frames that ended inside them."""
+        """Consecutive windows (t, t + window_us] in device time, from the first event (or
+        t_start_us), with their events and the APS frames that ended inside them. A window
+        owns what is stamped at its end — events timed there, the frame whose exposure ends
+        there — as a closed-loop step does: the emulator times events in (t_prev, t] and the
+        env pairs a step's events with the frame ending at the step's end."""
         if window_us <= 0:
             raise ConfigError(f"window must be > 0 µs, got {window_us}")
         pending: list[np.ndarray] = []
@@ -226,7 +229,7 @@ class RawRecording:
             t_item = int(item["t"][0]) if kind == "events" else int(item[0])
             if start is None:
                 start = t_item
-            while t_item >= start + window_us:
+            while t_item > start + window_us:
                 yield self._cut(pending, frames, start, window_us, offset)
                 start += window_us
             if kind == "events":
@@ -253,15 +256,15 @@ class RawRecording:
         def emit():
             flat = np.concatenate(pending) if pending else np.zeros(0, np.int64)
             counts = np.bincount(flat, minlength=2 * n_px).astype(np.int32).reshape(2, h, w)
-            done = [f for f in frames if f[0] < start + window_us]
-            frames[:] = [f for f in frames if f[0] >= start + window_us]
+            done = [f for f in frames if f[0] <= start + window_us]
+            frames[:] = [f for f in frames if f[0] > start + window_us]
             pending.clear()
             return WindowCounts(start, start + window_us, counts, int(flat.size), done, offset)
 
         for kind, item, offset in self._packets():  # noqa: B007 (emit() reads offset)
             if kind == "frame":
                 start = item[0] if start is None else start
-                while item[0] >= start + window_us:
+                while item[0] > start + window_us:
                     yield emit()
                     start += window_us
                 frames.append(item)
@@ -269,8 +272,8 @@ class RawRecording:
             x, y, t, p = item
             flat = y.astype(np.int64) * w + x + (~p).astype(np.int64) * n_px  # OFF in the second plane
             start = int(t[0]) if start is None else start
-            while t[-1] >= start + window_us:
-                k = int(np.searchsorted(t, start + window_us, side="left"))
+            while t[-1] > start + window_us:
+                k = int(np.searchsorted(t, start + window_us, side="right"))
                 pending.append(flat[:k])
                 flat, t = flat[k:], t[k:]
                 yield emit()
@@ -283,11 +286,11 @@ class RawRecording:
     def _cut(pending: list, frames: list, start: int, window_us: int, offset: int) -> Window:
         end = start + window_us
         ev = np.concatenate(pending) if pending else np.zeros(0, EVENT_DTYPE)
-        k = int(np.searchsorted(ev["t"], end, side="left"))
+        k = int(np.searchsorted(ev["t"], end, side="right"))
         inside, rest = ev[:k], ev[k:]
         pending[:] = [rest] if len(rest) else []
-        done = [f for f in frames if f[0] < end]
-        frames[:] = [f for f in frames if f[0] >= end]
+        done = [f for f in frames if f[0] <= end]
+        frames[:] = [f for f in frames if f[0] > end]
         return Window(start, end, inside[inside["t"] >= start], done, offset)
 
     def signal_at(self, name: str, t_host_us: np.ndarray) -> np.ndarray:

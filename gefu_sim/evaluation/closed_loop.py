@@ -113,9 +113,9 @@ def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs
     biggest = max(sum(1 for name, _ in todo if name == s) for s in scs)
     own = pool is None
     pool = pool or EnvPool(min(n_envs, biggest), intervention_offset_m=INTERVENTION_OFFSET_M)
-    if "torch" in sys.modules:  # inference beside the env processes gets the cores they leave
-        import torch
-
+    torch = sys.modules.get("torch")  # loaded by a learned policy; the expert never imports it
+    threads = torch.get_num_threads() if torch else None
+    if torch:  # inference beside the env processes gets the cores they leave
         torch.set_num_threads(inference_threads(pool.n))
     try:
         for name, sc in scs.items():
@@ -129,6 +129,8 @@ def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs
             if frames:
                 write_video(video_dir / "videos" / f"{policy.name}_{name}.mp4", frames, fps=sc.policy_hz)
     finally:
+        if torch:
+            torch.set_num_threads(threads)  # the caller's setting, back
         if own:
             pool.close()
 
