@@ -18,10 +18,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from gefu_sim.bench import closed_loop, data, env, models, sensors
+    from gefu_sim.bench import closed_loop, data, env, models, scaling, sensors
 
     suites = {"sensors": sensors.run, "env": env.run, "data": data.run, "models": models.run,
-              "closed_loop": closed_loop.run}
+              "closed_loop": closed_loop.run, "scaling": scaling.run}
     names = list(suites) if args.suite == "all" else [args.suite]
     for name in names:
         print(f"== bench {name}")
@@ -37,7 +37,8 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="run benchmarks and write results/bench/*.json")
-    p.add_argument("suite", nargs="?", default="all", choices=["all", "sensors", "env", "data", "models", "closed_loop"])
+    p.add_argument("suite", nargs="?", default="all",
+                   choices=["all", "sensors", "env", "data", "models", "closed_loop", "scaling"])
     p.add_argument("--out-dir", default="results/bench")
     p.add_argument("--repeats", type=number(int, 1), default=5)
     p.set_defaults(func=_cmd_bench)
