@@ -236,3 +236,27 @@ def test_ground_texture_is_world_locked_across_map_redraws():
     again = r.render(np.array([100.0, 1.75]), 0.0)
     assert ground.redraws == 2  # the render used the shifted map
     np.testing.assert_allclose(again, first, atol=1e-4)
+
+
+@pytest.mark.parametrize("scenario", ["day", "night"])
+def test_the_rigs_counts_path_gives_the_event_paths_observations(scenario):
+    """The closed loop runs the DVS's counts-only path; the recorder asks for events. Same seed,
+    same observations, and the events' histogram is the observation's counts."""
+    from gefu_sim.sensors import event_histogram
+
+    counts_env, events_env = make_env(scenario), make_env(scenario, return_events=True)
+    a, _ = counts_env.reset(seed=7)
+    b, _ = events_env.reset(seed=7)
+    fired = 0
+    for _ in range(6):
+        action = counts_env.unwrapped.expert_action()
+        a, _, _, _, _ = counts_env.step(action)
+        b, _, _, _, info = events_env.step(action)
+        np.testing.assert_array_equal(a["aps"], b["aps"])
+        np.testing.assert_array_equal(a["dvs"], b["dvs"])
+        hist = np.minimum(event_histogram(info["events"], 346, 260), 255)
+        np.testing.assert_array_equal(hist, b["dvs"])
+        fired += int(a["dvs"].sum())
+    assert fired > 10_000  # driving content: the comparison is not between empty frames
+    counts_env.close()
+    events_env.close()

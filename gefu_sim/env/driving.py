@@ -28,18 +28,17 @@ from gefu_sim.env.country_road import EGO_LANE, CountryRoadEnv
 from gefu_sim.env.expert import course_rad, expert_steering_rad, lane_curvature
 from gefu_sim.env.route import ReferenceRoute
 from gefu_sim.env.scenario import Scenario, load_scenario
-from gefu_sim.media import colour_events, gray_to_rgb, hstack_panels, label
+from gefu_sim.env.sensor_rig import OBS_COUNT_MAX, SensorRig
 from gefu_sim.render.dashcam import DashcamRenderer
 from gefu_sim.render.ground import GroundMap, make_textures
+from gefu_sim.render.panels import sensor_panel
 from gefu_sim.render.road_geometry import sample_network
 from gefu_sim.render.topdown import TopdownRenderer
 from gefu_sim.render.world import generate_world, in_tunnel
-from gefu_sim.sensors import APSSensor, DVSEmulator, event_histogram
 from gefu_sim.sensors.events import EVENT_DTYPE
 
 # Steering range (road-wheel rad) per task: about 1.5× what its tightest curve needs.
 STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}
-OBS_COUNT_MAX = 255  # event counts saturate at 255 in the uint8 observation
 
 
 class GefuDrivingEnv(gym.Env):
@@ -153,20 +152,13 @@ class GefuDrivingEnv(gym.Env):
         self.route = ReferenceRoute(net, start)
         self.route.update(ego.position)
         self._build_renderer(net, seeds)
-        self.dvs = DVSEmulator(sc.camera.width, sc.camera.height, sc.dvs, seed=seeds["dvs"])
-        self.aps = APSSensor(sc.aps, seed=seeds["aps"])
+        self.rig = SensorRig(sc, dvs_seed=seeds["dvs"], aps_seed=seeds["aps"], events=self.return_events)
         self.steps = 0
         self.t_us = 0
         self.interventions = 0
         self._set_speed(0.0)
         self._last_action = np.zeros(1, np.float32)
-        if self.sensors:
-            frame = self._render_frame()
-            self.dvs.reset(frame, 0)
-            aps = self.aps.capture(frame[None], [0])
-        else:
-            aps = np.zeros((sc.camera.height, sc.camera.width), np.uint8)
-        obs = {"aps": aps, "dvs": np.zeros((2, sc.camera.height, sc.camera.width), np.uint8)}
+        obs = self.rig.reset(self._render_frame(), 0) if self.sensors else self._blank_obs()
         info = self._info(np.zeros(0, EVENT_DTYPE))
         self._last = (obs, info)
         return obs, info
@@ -175,7 +167,6 @@ class GefuDrivingEnv(gym.Env):
         sc = self.scenario
         action = np.clip(np.asarray(action, dtype=np.float32).reshape(1), -1.0, 1.0)
         self._last_action = action
-        frames, times, chunks = [], [], []
         terminated = False
         for _ in range(sc.substeps):
             t_next_us = self.t_us + round(1e6 / sc.sim_hz)
@@ -183,21 +174,12 @@ class GefuDrivingEnv(gym.Env):
             _, _, inner_terminated, _, _ = self.inner.step(action)
             self.t_us = t_next_us
             if self.sensors:
-                frame = self._render_frame()
-                chunks.append(self.dvs.step(frame, self.t_us))
-                frames.append(frame)
-                times.append(self.t_us)
+                self.rig.sample(self._render_frame(), self.t_us)
             terminated = bool(inner_terminated or self.inner.vehicle.crashed or not self.inner.vehicle.on_road)
             if terminated:
                 break
         self.steps += 1
-        events = np.concatenate(chunks) if chunks else np.zeros(0, EVENT_DTYPE)
-        if self.sensors:
-            counts = event_histogram(events, sc.camera.width, sc.camera.height)
-            obs = {"aps": self.aps.capture(np.stack(frames), times),
-                   "dvs": np.minimum(counts, OBS_COUNT_MAX).astype(np.uint8)}
-        else:
-            obs = {k: np.zeros(space.shape, np.uint8) for k, space in self.observation_space.spaces.items()}
+        obs, events = self.rig.read() if self.sensors else (self._blank_obs(), np.zeros(0, EVENT_DTYPE))
         info = self._info(events)
         half = info["lane_width_m"] / 2
         reward = 0.0 if terminated else float(max(0.0, 1.0 - (info["lateral_offset_m"] / half) ** 2))
@@ -215,8 +197,8 @@ class GefuDrivingEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array" or self._last is None:
             return None
-        obs, info = self._last
-        return self.panel(obs, info)
+        obs, _ = self._last
+        return sensor_panel(obs["aps"], obs["dvs"], self.topdown_image(), f"APS {self.scenario.name}")
 
     def close(self) -> None:
         self._close_views()
@@ -249,6 +231,10 @@ class GefuDrivingEnv(gym.Env):
         self.interventions += 1
 
     # ------------------------------------------------------------------ internals
+    def _blank_obs(self) -> dict[str, np.ndarray]:
+        """Zero images, for sensors=False (state-based RL)."""
+        return {k: np.zeros(space.shape, np.uint8) for k, space in self.observation_space.spaces.items()}
+
     def _set_speed(self, t_s: float) -> None:
         self.inner.vehicle.speed = self.scenario.speed.speed_mps(t_s)
 
@@ -310,7 +296,7 @@ class GefuDrivingEnv(gym.Env):
             "distance_m": float(self.route.distance_m(s)),
             "t_s": self.t_us * 1e-6,
             "condition": self.scenario.condition,
-            "exposure_us": int(self.aps.exposure_us),
+            "exposure_us": self.rig.exposure_us,
             "state": self._privileged_state(s),
         }
         if self.return_events:
@@ -333,14 +319,6 @@ class GefuDrivingEnv(gym.Env):
                                                                               height=cam.height, topdown_scaling=2.5), 1.0)
         self._topdown_view.render()
         return self._topdown_view.viewer.get_image()
-
-    def panel(self, obs: dict, info: dict | None = None) -> np.ndarray:
-        """APS | DVS | top-down, RGB uint8, for videos and render()."""
-        h = self.scenario.camera.height
-        aps = label(gray_to_rgb(obs["aps"]), f"APS {self.scenario.name}")
-        dvs = label(colour_events(obs["dvs"]), "DVS ON blue / OFF red")
-        top = label(np.ascontiguousarray(self.topdown_image()), "top-down")
-        return hstack_panels([aps, dvs, top], h)
 
 
 def steering_wheel_to_action(wheel_deg: float, env: GefuDrivingEnv) -> float:

@@ -14,14 +14,14 @@ from gefu_sim.media import save_png, write_video
 def drive_panels(scenario, seconds: float, seed: int = 0, every: int = 1, desc: str | None = None):
     """Yield (step, panel RGB uint8, info) while the expert drives `seconds` of `scenario`."""
     sc = load_scenario(scenario)
-    env = make_env(sc)
+    env = make_env(sc, render_mode="rgb_array")
     try:
         obs, info = env.reset(seed=seed)
         n = int(round(seconds * sc.policy_hz))
         for k in tqdm(range(n), desc=desc or f"render {sc.name}", unit="step"):
             obs, _, terminated, truncated, info = env.step(env.unwrapped.expert_action())
             if k % every == 0 or k == n - 1:
-                yield k, env.unwrapped.panel(obs, info), info
+                yield k, env.render(), info
             if terminated or truncated:
                 return
     finally:

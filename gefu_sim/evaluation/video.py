@@ -8,7 +8,8 @@ import math
 import cv2
 import numpy as np
 
-from gefu_sim.media import colour_events, gray_to_rgb, hstack_panels, label
+from gefu_sim.media import hstack_panels
+from gefu_sim.render.panels import sensor_panels
 
 
 def _steering_gauge(panel: np.ndarray, predicted_deg: float, expert_deg: float) -> np.ndarray:
@@ -28,6 +29,6 @@ def _steering_gauge(panel: np.ndarray, predicted_deg: float, expert_deg: float) 
 
 
 def video_panel(aps, dvs, topdown, scenario: str, policy: str, predicted_deg: float, expert_deg: float) -> np.ndarray:
-    left = _steering_gauge(label(gray_to_rgb(aps), f"APS {scenario} - {policy}"), predicted_deg, expert_deg)
-    return hstack_panels([left, label(colour_events(dvs), "DVS ON blue / OFF red"),
-                          label(np.ascontiguousarray(topdown), "top-down")], aps.shape[0])
+    panels = sensor_panels(aps, dvs, topdown, f"APS {scenario} - {policy}")
+    panels[0] = _steering_gauge(panels[0], predicted_deg, expert_deg)
+    return hstack_panels(panels, aps.shape[0])
