@@ -1,6 +1,7 @@
 """Physics checks of the DVS emulator (the domain note's twelve tests, §4)."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -311,3 +312,201 @@ def test_unknown_preset_and_bad_frames_rejected():
         emu.step(const(-1.0), 10)
     with pytest.raises(ValueError, match="not after"):
         emu.step(const(0.5), 0)
+
+
+# --- the counts path and the compiled event path (issue 12) ---------------------------------
+# Exactness: step_counts() must equal event_histogram(step()) and step() must equal the previous
+# all-numpy implementation (kept as ReferenceDVSEmulator in gefu_sim/bench/sensors.py, checked
+# against events saved from that code when it was replaced), bit for bit, on the same seed.
+
+W346, H260 = 346, 260
+
+
+def texture_strip(width, h=H260, seed=0, level=1.0):
+    """Smooth low-contrast texture with sharp dark posts (as the benchmark's driving content,
+    numpy only), H×width float32 irradiance."""
+    rng = np.random.default_rng(seed)
+    xs = np.arange(width)[None, :]
+    ys = np.arange(h)[:, None]
+    tex = np.zeros((h, width))
+    for _ in range(12):  # random low-frequency waves
+        kx, ky = rng.uniform(0.01, 0.08, 2)
+        tex += np.sin(kx * xs + ky * ys + rng.uniform(0, 2 * np.pi))
+    tex = 0.2 + 0.1 * (tex - tex.min()) / (tex.max() - tex.min())
+    tex[:, ::45] *= 0.4
+    return (tex * level).astype(np.float32)
+
+
+def pan(strip, n, w, shift_px):
+    """n frames of width w sliding over the strip by shift_px a frame."""
+    return np.stack([strip[:, k * shift_px : k * shift_px + w] for k in range(n)])
+
+
+def driving_frames(n=25, w=W346, h=H260, shift_px=2, seed=0, level=1.0):
+    """Driving-like content panned 2 px a frame (at 100 Hz, 200 px/s)."""
+    return pan(texture_strip(w + shift_px * n, h, seed, level), n, w, shift_px)
+
+
+SCENES = {
+    # driving content with every davis346 effect: mismatch, low-pass, refractory, leak, shot noise
+    "driving": (lambda: driving_frames(), DVSConfig.preset("davis346"), 10_000),
+    # night: below cutoff_full_level, so the low-pass gain differs per pixel (slow in the dark)
+    "night": (lambda: driving_frames(level=2e-3), DVSConfig.preset("davis346"), 10_000),
+    # black pixels (below the dark level): the log response takes its linear segment
+    "black": (lambda: np.where(np.arange(H260)[None, :, None] < 40, np.float32(0), driving_frames()),
+              DVSConfig.preset("davis346"), 10_000),
+    # static scene: only leak and shot noise fire
+    "static": (lambda: np.repeat(driving_frames(1, level=5e-3), 30, axis=0),
+               DVSConfig.preset("davis346", shot_noise_rate_hz=20.0, leak_rate_hz=2.0), 10_000),
+    # long dead time against fast 1 ms frames: most crossings are dropped
+    "refractory": (lambda: driving_frames(30, shift_px=1), DVSConfig.preset("davis346", refractory_us=3000), 1_000),
+    "ideal": (lambda: driving_frames(), IDEAL, 10_000),
+    # nearly every pixel fires every frame; 37×23 pixels, not a whole number of 8-pixel words
+    "dense": (lambda: pan(np.exp(np.random.default_rng(1).uniform(-4.0, 0.0, (23, 37 + 6 * 8))).astype(np.float32), 8, 37, 6),
+              DVSConfig.preset("davis346"), 10_000),
+    # intervals past the counting sort's limit (the event path sorts with numpy instead)
+    "long-interval": (lambda: driving_frames(5, shift_px=6), DVSConfig.preset("davis346"), 1_500_000),
+}
+
+
+def run_steps(emu, frames, dt_us, kinds):
+    """Reset on frames[0], then one call per frame: 'e' = step() (events), 'c' = step_counts()."""
+    emu.reset(frames[0], 0)
+    return [emu.step(f, (k + 1) * dt_us) if kind == "e" else emu.step_counts(f, (k + 1) * dt_us)
+            for k, (f, kind) in enumerate(zip(frames[1:], kinds))]
+
+
+def assert_same_state(a, b):
+    for name in ("_lp", "_ref", "_t_last_us"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a._t_us == b._t_us
+    assert a._noise_rng.bit_generator.state == b._noise_rng.bit_generator.state
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES))
+def test_counts_path_equals_event_histogram_exactly(scene):
+    make, cfg, dt_us = SCENES[scene]
+    frames = make()
+    h, w = frames.shape[1:]
+    n = len(frames) - 1
+    events = run_steps(DVSEmulator(w, h, cfg, seed=7), frames, dt_us, "e" * n)
+    counts_emu = DVSEmulator(w, h, cfg, seed=7)
+    counts = run_steps(counts_emu, frames, dt_us, "c" * n)
+    for ev, c in zip(events, counts):
+        assert c.dtype == np.int32 and c.shape == (2, h, w)
+        np.testing.assert_array_equal(c, event_histogram(ev, w, h))
+    total = sum(len(ev) for ev in events)
+    assert total > 10 * n  # the scene does fire
+    if scene == "static":
+        assert sum(int(c[1].sum()) for c in counts) > 0  # OFF events: shot noise, not only leak
+
+
+def test_mixing_step_and_step_counts_keeps_one_state():
+    make, cfg, dt_us = SCENES["driving"]
+    frames = make()
+    h, w = frames.shape[1:]
+    n = len(frames) - 1
+    events_only = DVSEmulator(w, h, cfg, seed=3)
+    mixed = DVSEmulator(w, h, cfg, seed=3)
+    a = run_steps(events_only, frames, dt_us, "e" * n)
+    b = run_steps(mixed, frames, dt_us, ("ecc" * n)[:n])
+    for ev, out in zip(a, b):
+        if out.dtype == EVENT_DTYPE:
+            np.testing.assert_array_equal(out, ev)
+        else:
+            np.testing.assert_array_equal(out, event_histogram(ev, w, h))
+    assert_same_state(events_only, mixed)
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES))
+def test_event_path_identical_to_previous_implementation(scene):
+    from gefu_sim.bench.sensors import ReferenceDVSEmulator
+
+    make, cfg, dt_us = SCENES[scene]
+    frames = make()
+    h, w = frames.shape[1:]
+    new, old = DVSEmulator(w, h, cfg, seed=11), ReferenceDVSEmulator(w, h, cfg, seed=11)
+    for ev_new, ev_old in zip(run_steps(new, frames, dt_us, "e" * (len(frames) - 1)),
+                              run_steps(old, frames, dt_us, "e" * (len(frames) - 1))):
+        np.testing.assert_array_equal(ev_new, ev_old)
+    assert_same_state(new, old)
+
+
+# Saved from the replaced numpy code (commit f38af66): (config, interval, frames, pan step) per
+# scene, on an 80×60 crop; the file holds each texture strip and the events it gave (seed 11).
+SAVED_SCENES = {
+    "driving": (DVSConfig.preset("davis346"), 10_000, 25, 2),
+    "refractory": (DVSConfig.preset("davis346", refractory_us=3000), 1_000, 30, 1),
+}
+
+
+def test_reference_implementation_matches_saved_events():
+    """The oracle itself reproduces the replaced code's events (bit for bit on one machine:
+    numpy's float32 log is the same SIMD code on every x86-64 with FMA)."""
+    from gefu_sim.bench.sensors import ReferenceDVSEmulator
+
+    saved = np.load(Path(__file__).parent / "data" / "dvs_previous_events.npz")
+    for scene, (cfg, dt_us, n, shift_px) in SAVED_SCENES.items():
+        frames = pan(saved[f"{scene}_strip"], n, 80, shift_px)
+        ev = np.concatenate(run_steps(ReferenceDVSEmulator(80, 60, cfg, seed=11), frames, dt_us, "e" * (n - 1)))
+        assert len(ev) > 100
+        np.testing.assert_array_equal(ev, saved[f"{scene}_events"])
+
+
+def test_counts_deterministic_for_a_seed():
+    make, cfg, dt_us = SCENES["driving"]
+    frames = make()[:8]
+    h, w = frames.shape[1:]
+    runs = [np.stack(run_steps(DVSEmulator(w, h, cfg, seed=s), frames, dt_us, "c" * 7)) for s in (5, 5, 6)]
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
+
+
+def test_step_counts_out_accumulates_a_window():
+    make, cfg, dt_us = SCENES["driving"]
+    frames = make()[:7]
+    h, w = frames.shape[1:]
+    per_frame = run_steps(DVSEmulator(w, h, cfg, seed=2), frames, dt_us, "c" * 6)
+    emu = DVSEmulator(w, h, cfg, seed=2)
+    emu.reset(frames[0], 0)
+    window = np.zeros((2, h, w), np.int32)
+    for k, f in enumerate(frames[1:]):
+        assert emu.step_counts(f, (k + 1) * dt_us, out=window) is window
+    np.testing.assert_array_equal(window, np.sum(per_frame, axis=0))
+    for bad in (np.zeros((2, h, w), np.int64), np.zeros((2, w, h), np.int32), np.zeros((2, h, 2 * w), np.int32)[:, :, ::2]):
+        with pytest.raises(ValueError, match="out="):
+            emu.step_counts(frames[0], 10 * dt_us, out=bad)
+
+
+def test_step_counts_checks_like_step():
+    emu = emulator()
+    with pytest.raises(RuntimeError, match="before reset"):
+        emu.step_counts(const(0.5), 10)
+    emu.reset(const(0.5), 0)
+    for bad, match in ((const(-1.0), "negative"), (const(np.inf), "inf"), (np.zeros((4, 3), np.float32), "shape")):
+        with pytest.raises(ValueError, match=match):
+            emu.step_counts(bad, 10)
+    zero, signed_zero = const(0.5), const(0.5)
+    zero[1, 2], signed_zero[1, 2] = 0.0, -0.0  # a signed zero is still irradiance >= 0
+    twin = emulator()
+    twin.reset(const(0.5), 0)
+    np.testing.assert_array_equal(emu.step_counts(signed_zero, 10), twin.step_counts(zero, 10))
+
+
+def test_frame_layout_and_dtype_do_not_matter():
+    """Strided, Fortran-ordered and float64 frames give what their C-contiguous float32 copy gives."""
+    make, cfg, dt_us = SCENES["driving"]
+    frames = make()[:6]
+    h, w = frames.shape[1:]
+    wide = np.zeros((len(frames), h, 2 * w), np.float32)
+    wide[:, :, ::2] = frames
+    variants = {
+        "contiguous": list(frames),
+        "strided": list(wide[:, :, ::2]),
+        "fortran": [np.asfortranarray(f) for f in frames],
+        "float64": [f.astype(np.float64) for f in frames],
+    }
+    results = {name: run_steps(DVSEmulator(w, h, cfg, seed=4), fs, dt_us, "ecece") for name, fs in variants.items()}
+    for name, res in results.items():
+        for a, b in zip(res, results["contiguous"]):
+            np.testing.assert_array_equal(a, b, err_msg=name)

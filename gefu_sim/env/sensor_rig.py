@@ -43,7 +43,7 @@ class SensorRig:
         if self.events:
             self._chunks.append(self.dvs.step(frame, t_us))
         else:
-            self._counts += self.dvs.step_counts(frame, t_us)
+            self.dvs.step_counts(frame, t_us, out=self._counts)  # adds this sub-step's counts
         self._frames.append(frame)
         self._times.append(t_us)
 
