@@ -3,6 +3,12 @@
 Order per frame: sky → textured ground (mip-filtered, lit by ambient, street lamps, tunnels
 and headlights) → aerial perspective / fog → boxes far to near (roadside objects, other
 vehicles, tunnel walls and ceilings) → low-sun glare.
+
+The ground plane is a homography of the image: each band of rows that shares a mip level
+and a depth-supersampling count is one cv2.warpPerspective of its level (the band's k
+sub-rows interleaved, then averaged), and the world light map one more over the ground rows.
+Everything that is fixed in the camera frame (headlight pool, fog, draw-distance fade) is
+folded into per-pixel factors once.
 """
 
 from __future__ import annotations
@@ -12,43 +18,90 @@ import math
 import cv2
 import numpy as np
 
-from gefu_sim.render.camera import CameraConfig, PinholeCamera, car_frame
-from gefu_sim.render.ground import GroundMap
+from gefu_sim.render import kernels
+from gefu_sim.render.camera import CameraConfig, PinholeCamera
+from gefu_sim.render.ground import GROUND_LEVELS, WorldRaster
+from gefu_sim.render.illumination import WorldIllumination
 from gefu_sim.render.lighting import LightingConfig
-from gefu_sim.render.world import Boxes, WorldContent
+from gefu_sim.render.scenery import Scenery, draw_polygons, sun_direction
+from gefu_sim.render.world import WorldContent
 
 HEADLIGHT_FORWARD_M = 2.0  # lamps at the front bumper, from the vehicle centre
 HEADLIGHT_HEIGHT_M = 0.7
 LIGHT_RES_M = 0.5
-VEHICLE_HEIGHT_M = 1.5
-_FACE_INDEX = np.array([(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 6, 7)])  # 4 sides, top
+FAR_ALBEDO = 0.11  # mean asphalt/verge albedo: the colour the ground fades into
+_WARP = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 
 
 class DashcamRenderer:
-    def __init__(self, camera: CameraConfig, lighting: LightingConfig, ground: GroundMap, world: WorldContent) -> None:
+    def __init__(self, camera: CameraConfig, lighting: LightingConfig, ground, world: WorldContent) -> None:
+        """ground: a gefu_sim.render.ground.GroundMap (albedo around the car)."""
         self.config = camera
         self.lighting = lighting
         self.cam = PinholeCamera(camera)
         self.ground = ground
         self.world = world
         w, h = camera.width, camera.height
-        self.first_ground_row = max(0, int(math.floor(self.cam.horizon_row)) + 1)
-        rows = np.arange(self.first_ground_row, h, dtype=np.float64)
-        self._bands = self._make_bands(rows)
+        self.first_ground_row = g0 = max(0, int(math.floor(self.cam.horizon_row)) + 1)
+        rows = np.arange(g0, h, dtype=np.float64)
         fwd, right, dist = self.cam.pixel_rays(rows[:, None], np.arange(w)[None, :])
-        self._fwd, self._right = fwd.astype(np.float32), right.astype(np.float32)
-        self._ground_weight, self._far_term = self._atmosphere(dist)
-        self._head = self._headlight_ground(fwd, right) if lighting.headlights else None
+        weight, far_w, air_w = self._atmosphere(dist)
+        head = self._headlight_ground(fwd, right) if lighting.headlights else np.zeros_like(weight)
+        self.illumination = WorldIllumination(lighting, world)
+        # Only pixels nearer than the draw distance show the ground's own radiance.
+        seen = weight > 0
+        self._seen_rows = (int(np.argmax(seen.any(1))), len(rows)) if seen.any() else (len(rows), len(rows))
+        self._bands = self._make_bands(rows, seen)
+        ground.plan(self._reach_m(0))
+        self._band_buffers = [None if k == 1 and (c0, c1) == (0, w) else np.empty((k * (r1 - r0), c1 - c0), np.float32)
+                              for r0, r1, c0, c1, _, k, _ in self._bands]
+        self._band_level_scale = np.array([[0.5**band[4]] for band in self._bands]).reshape(-1, 1)
+        self._band_to_level = np.array([_level_scale(level) for _, _, _, _, level, _, _ in self._bands]).reshape(-1, 3, 3)
+        self._band_from_pixels = np.array([band for *_, band in self._bands]).reshape(-1, 3, 3)
+        # The bands leave the sum of their k sub-rows: fold the 1/k into the per-pixel weight.
+        for r0, r1, _, _, _, k, _ in self._bands:
+            weight[r0:r1] /= k
+        far_rows = int(np.max(np.flatnonzero(far_w.any(1)), initial=-1)) + 1  # rows that show the far colour
+        self._far_w = far_w[:far_rows].astype(np.float32)
+        self._air = (lighting.airlight * air_w).astype(np.float32)
+        if self.illumination.uniform:
+            self.light = None
+            self._gain = ((lighting.ambient + head) * weight).astype(np.float32)
+            self._offset = (FAR_ALBEDO * lighting.ambient * far_w + lighting.airlight * air_w).astype(np.float32)
+        else:
+            n = int(round(ground.size_px * ground.res_m / LIGHT_RES_M))
+            self.light = WorldRaster(n, LIGHT_RES_M, self._light_texels, recentre_m=ground.recentre_m)
+            r0 = self._seen_rows[0]
+            cols = np.flatnonzero(seen.any(0))
+            self._light_box = (r0, len(rows), int(cols.min()), int(cols.max()) + 1) if cols.size else (0, 0, 0, 0)
+            self._light_from = self._pixel_to_ground(g0 + r0, self._light_box[2], 1)
+            box = (slice(r0, len(rows)), slice(*self._light_box[2:]))
+            self._weight = weight[box].astype(np.float32)
+            self._head_w = (head * weight)[box].astype(np.float32)
+        self._albedo = np.zeros((len(rows), w), np.float32)
         self._sky = self._sky_image()
         self._glare = self._glare_kernel() if lighting.sun_intensity > 0 else None
-        self._light_map = None
-        self._light_stamp = -1
-        self._sun_dir = self._sun_direction()
-        self._object_distance_m = 1.5 * camera.draw_distance_m  # boxes are cheap: see them further
+        self._sun_dir = sun_direction(lighting)
+        horizon_sky = self._sky[int(min(max(self.cam.horizon_row, 0), h - 1)), 0]
+        self.scenery = Scenery(camera, lighting, world, self.illumination, horizon_sky)
 
     # ---------------------------------------------------------------- precomputation
-    def _make_bands(self, rows: np.ndarray):
-        """Row bands sharing a mip level and a depth-supersampling count."""
+    def _pixel_to_ground(self, row0: float, col0: int, k: int) -> np.ndarray:
+        """3×3 homography from a band's output pixel (u, q) to the ground point (forward,
+        right, 1) in the car frame, up to scale: image column col0 + u, image row
+        row0 − 0.5 + (q + 0.5)/k (k sub-rows per image row)."""
+        cfg, cam = self.config, self.cam
+        c, s, f, hm = math.cos(cam.pitch_rad), math.sin(cam.pitch_rad), cam.focal_px, cfg.height_m
+        # (forward, right, 1)·w = (h(c − yn·s), h·xn, yn·c + s), xn = (col − cx)/f, yn = (row − cy)/f
+        ground = np.array([[0.0, -hm * s / f, hm * (c + s * cam.cy / f)],
+                           [hm / f, 0.0, -hm * cam.cx / f],
+                           [0.0, c / f, s - c * cam.cy / f]])
+        sub = np.array([[1.0, 0.0, col0], [0.0, 1.0 / k, row0 - 0.5 + 0.5 / k], [0.0, 0.0, 1.0]])
+        return ground @ sub
+
+    def _make_bands(self, rows: np.ndarray, seen: np.ndarray):
+        """Row bands sharing a mip level and a depth-supersampling count, cut to the rows and
+        columns where the ground is seen: (r0, r1, c0, c1, level, k, homography)."""
         res = self.ground.res_m
         centre = np.full_like(rows, self.cam.cx)
         fwd, _, dist = self.cam.pixel_rays(rows, centre)
@@ -62,29 +115,45 @@ class DashcamRenderer:
         level = np.clip(np.floor(np.log2(np.maximum(footprint / res, 1.0))), 0, 8).astype(int)
         n_sub = (2 ** np.clip(np.ceil(np.log2(np.maximum(depth_fp / (res * 2.0**level), 1.0))), 0, 3)).astype(int)
         # Near the horizon every row has its own level; rows whose footprint needs level >= 3
-        # share one band at the coarsest level among them (each band costs a remap call).
-        level = np.where(level >= 3, level.max(), level)
-        n_sub = np.where(level >= 3, n_sub.max(), n_sub)
+        # share one band at the coarsest level among them.
+        level = np.where(level >= 3, level.max(initial=0), level)
+        n_sub = np.where(level >= 3, n_sub.max(initial=1), n_sub)
+        level = np.minimum(level, GROUND_LEVELS - 1)
         bands, start = [], 0
         for i in range(1, len(rows) + 1):
             if i == len(rows) or (level[i], n_sub[i]) != (level[start], n_sub[start]):
-                r = rows[start:i]
-                k = int(n_sub[start])
-                sub = (r[None, :] + (np.arange(k)[:, None] + 0.5) / k - 0.5).reshape(-1)
-                f, rt, _ = self.cam.pixel_rays(sub[:, None], np.arange(self.config.width)[None, :])
-                bands.append((start, i, int(level[start]), k, f.astype(np.float32), rt.astype(np.float32)))
+                r0 = max(start, self._seen_rows[0])
+                cols = np.flatnonzero(seen[r0:i].any(0)) if r0 < i else np.zeros(0, int)
+                if cols.size:
+                    c0, c1, k = int(cols.min()), int(cols.max()) + 1, int(n_sub[start])
+                    bands.append((r0, i, c0, c1, int(level[start]), k, self._pixel_to_ground(rows[r0], c0, k)))
                 start = i
         return bands
 
+    def _light_texels(self, ij0: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        return self.illumination.raster(ij0, shape, LIGHT_RES_M)
+
+    def _reach_m(self, level: int) -> float:
+        """Farthest ground point (m from the camera) that the bands of a mip level sample,
+        bilinear neighbours included."""
+        reach = 0.0
+        for r0, r1, c0, c1, lev, k, _ in self._bands:
+            if lev == level:
+                rows = self.first_ground_row + np.array([r0 - 0.5 + 0.5 / k, r1 - 1.0])
+                fwd, right, _ = self.cam.pixel_rays(rows[:, None], np.array([[c0, c1 - 1.0]]))
+                reach = max(reach, float(np.nanmax(np.hypot(fwd, right))))
+        return reach + 2 * self.ground.res_m * 2**level
+
     def _atmosphere(self, dist: np.ndarray):
-        """Per ground pixel: weight of its own radiance, and the additive far/fog term factor."""
+        """Per ground pixel: weight of its own radiance, and the factors of the far ground
+        colour and of the airlight."""
         lt = self.lighting
         d = np.nan_to_num(dist, nan=1e6)
         fade_start = 0.8 * self.config.draw_distance_m
         fade = np.clip((self.config.draw_distance_m - d) / (self.config.draw_distance_m - fade_start), 0, 1)
         transmit = np.exp(-3.912 * d / lt.visibility_m)
-        # radiance = (own·fade + far·(1−fade))·T + air·(1−T), far = mean asphalt/verge albedo × ambient
-        return (fade * transmit).astype(np.float32), ((1 - fade) * transmit, 1 - transmit)
+        # radiance = (own·fade + far·(1−fade))·T + air·(1−T), far = mean asphalt/verge albedo × light
+        return fade * transmit, (1 - fade) * transmit, 1 - transmit
 
     def _headlight_ground(self, fwd: np.ndarray, right: np.ndarray) -> np.ndarray:
         lt = self.lighting
@@ -120,232 +189,52 @@ class DashcamRenderer:
         disc = lt.sun_intensity * (rho2 <= 9)
         return (halo + disc).astype(np.float32)
 
-    def _sun_direction(self) -> np.ndarray:
-        lt = self.lighting
-        if lt.sun_intensity > 0:
-            az, el = math.radians(lt.sun_azimuth_deg), math.radians(lt.sun_elevation_deg)
-        else:
-            az, el = math.radians(40.0), math.radians(50.0)
-        return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-
     # ---------------------------------------------------------------- per frame
     def render(self, position: np.ndarray, heading: float, vehicles: list = (), tunnel_inside: bool = False) -> np.ndarray:
         """Irradiance image for the car at `position` (world m) with `heading` (rad)."""
         cfg = self.config
         cam_xy = np.asarray(position, dtype=np.float64) + cfg.forward_m * np.array([math.cos(heading), math.sin(heading)])
         self.ground.ensure(cam_xy)
-        image = self._sky.copy()
         g0 = self.first_ground_row
-        image[g0:] = self._ground(cam_xy, heading)
-        faces = self._box_faces(self.world.objects, cam_xy, heading)
-        faces += self._vehicle_faces(vehicles, cam_xy, heading)
-        faces += self._tunnel_faces(cam_xy, heading)
-        for _, poly, value in sorted(faces, key=lambda f: -f[0]):
-            cv2.fillConvexPoly(image, poly, float(value), lineType=cv2.LINE_8, shift=4)
+        image = np.empty((cfg.height, cfg.width), np.float32)
+        image[:g0] = self._sky[:g0]
+        self._ground(cam_xy, heading, image[g0:])
+        polygons, values = self.scenery.polygons(cam_xy, heading, vehicles)
+        draw_polygons(image, polygons, values)
         if self._glare is not None:
             self._add_glare(image, heading, tunnel_inside)
         return image
 
-    def _ground(self, cam_xy: np.ndarray, heading: float) -> np.ndarray:
-        g = self.ground
-        c, s = math.cos(heading), math.sin(heading)
-        inv = 1.0 / g.res_m
-        ox, oy = (cam_xy[0] - g.origin[0]) * inv, (cam_xy[1] - g.origin[1]) * inv
-        a, b = np.float32(c * inv), np.float32(s * inv)
-        albedo = np.empty(self._fwd.shape, np.float32)
-        for r0, r1, level, k, fwd, right in self._bands:
-            mx = fwd * a - right * b + np.float32(ox)
-            my = fwd * b + right * a + np.float32(oy)
-            sample = g.sample(mx, my, level)
-            albedo[r0:r1] = sample.reshape(k, r1 - r0, -1).mean(axis=0) if k > 1 else sample
-        light = self._ground_light(cam_xy, a, b, ox, oy)
-        radiance = albedo * light
-        weight, (far_w, air_w) = self._ground_weight, self._far_term
-        far = 0.11 * self._light_at(cam_xy)
-        return radiance * weight + (far * far_w + self.lighting.airlight * air_w).astype(np.float32)
-
-    def _ground_light(self, cam_xy, a, b, ox, oy):
-        lt = self.lighting
-        if len(self.world.lamps) == 0 and not self.world.tunnels:
-            light = np.float32(lt.ambient)
-        else:
-            self._ensure_light_map()
-            scale = np.float32(self.ground.res_m / LIGHT_RES_M)
-            mx = (self._fwd * a - self._right * b + np.float32(ox) + 0.5) * scale - 0.5
-            my = (self._fwd * b + self._right * a + np.float32(oy) + 0.5) * scale - 0.5
-            light = cv2.remap(self._light_map, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        if self._head is not None:
-            light = light + self._head
-        return light
-
-    def _ensure_light_map(self) -> None:
-        """World illuminance on the ground (ambient, lamp pools, tunnels) at LIGHT_RES_M."""
-        g = self.ground
-        if self._light_stamp == g.redraws:
+    def _ground(self, cam_xy: np.ndarray, heading: float, out: np.ndarray) -> None:
+        """Ground radiance into `out` (the image rows from first_ground_row)."""
+        ground, albedo = self.ground, self._albedo
+        # band pixel → car-frame ground point → world texel (level 0) → texel of the band's level,
+        # relative to the first texel of that level's window
+        levels = [ground.level(band[4]) for band in self._bands]
+        homographies = self._band_to_level @ _car_to_texels(cam_xy, heading, ground.res_m, (0, 0)) @ self._band_from_pixels
+        origins = np.array([origin for _, origin in levels], dtype=np.float64).reshape(-1, 2) * self._band_level_scale
+        homographies[:, :2] -= origins[:, :, None] * homographies[:, 2:3]
+        for (r0, r1, c0, c1, _, k, _), h, buf, (texels, _) in zip(self._bands, homographies, self._band_buffers, levels):
+            if buf is None:  # one sub-row per row, whole rows: straight into place
+                cv2.warpPerspective(texels, h, (c1 - c0, r1 - r0), dst=albedo[r0:r1], flags=_WARP,
+                                    borderMode=cv2.BORDER_REPLICATE)
+                continue
+            cv2.warpPerspective(texels, h, (c1 - c0, k * (r1 - r0)), dst=buf, flags=_WARP, borderMode=cv2.BORDER_REPLICATE)
+            np.add.reduce(buf.reshape(r1 - r0, k, c1 - c0), axis=1, out=albedo[r0:r1, c0:c1])
+        if self.light is None:
+            np.multiply(albedo, self._gain, out=out)
+            out += self._offset
             return
-        lt = self.lighting
-        n = int(round(g.size_px * g.res_m / LIGHT_RES_M))
-        ys, xs = np.mgrid[0:n, 0:n].astype(np.float64) * LIGHT_RES_M
-        xs += g.origin[0]
-        ys += g.origin[1]
-        e = np.full((n, n), lt.ambient, np.float64)
-        for t in self.world.tunnels:
-            left = t.centre + t.half_width_m * np.stack([np.sin(t.heading), -np.cos(t.heading)], 1)
-            right = t.centre - t.half_width_m * np.stack([np.sin(t.heading), -np.cos(t.heading)], 1)
-            poly = np.rint((np.concatenate([left, right[::-1]]) - g.origin) / LIGHT_RES_M * 16).astype(np.int32)
-            mask = np.zeros((n, n), np.uint8)
-            cv2.fillPoly(mask, [poly], 1, shift=4)
-            e[mask > 0] = lt.tunnel_light
-        extent = n * LIGHT_RES_M
-        near = self.world.lamps[np.all((self.world.lamps > g.origin - 40) & (self.world.lamps < g.origin + extent + 40), 1)]
-        h = lt.street_light_height_m
-        for lx, ly in near:
-            sl = (slice(max(0, int((ly - g.origin[1] - 40) / LIGHT_RES_M)), int((ly - g.origin[1] + 40) / LIGHT_RES_M) + 1),
-                  slice(max(0, int((lx - g.origin[0] - 40) / LIGHT_RES_M)), int((lx - g.origin[0] + 40) / LIGHT_RES_M) + 1))
-            d2 = (xs[sl] - lx) ** 2 + (ys[sl] - ly) ** 2 + h * h
-            e[sl] += lt.street_light_intensity * h**3 / d2**1.5 / (h * h)
-        self._light_map = e.astype(np.float32)
-        self._light_stamp = g.redraws
-
-    def _light_at(self, xy: np.ndarray):
-        """World illuminance (no headlights) at points (..., 2)."""
-        if self._light_map is None:
-            return np.full(np.shape(xy)[:-1], self.lighting.ambient) if np.ndim(xy) > 1 else self.lighting.ambient
-        n = self._light_map.shape[0]
-        ij = np.clip(((np.asarray(xy) - self.ground.origin) / LIGHT_RES_M).astype(int), 0, n - 1)
-        return self._light_map[ij[..., 1], ij[..., 0]]
-
-    # ---------------------------------------------------------------- boxes and quads
-    def _project_faces(self, corners_xyz: np.ndarray, cam_xy, heading, shade_fn) -> list:
-        """corners_xyz: (N, 8, 3) world corners (bottom 4 then top 4, counter-clockwise seen
-        from above). Returns (depth, int polygon, radiance) per face that faces the camera,
-        for boxes wholly in front of the near plane and overlapping the image.
-        shade_fn(box_idx (M,), unit_normals (M, 3), depths (M,)) -> radiance (M,)."""
-        if len(corners_xyz) == 0:
-            return []
-        f, r = car_frame(corners_xyz[..., :2], cam_xy, heading)
-        x, y, z = self.cam.to_camera(f, r, corners_xyz[..., 2] - self.config.height_m)
-        keep = np.flatnonzero(z.min(1) > PinholeCamera.NEAR_M)
-        if keep.size == 0:
-            return []
-        u, v = self.cam.project((x[keep], y[keep], z[keep]))
-        on_image = (u.max(1) >= 0) & (u.min(1) < self.config.width) & (v.max(1) >= 0) & (v.min(1) < self.config.height)
-        keep, u, v = keep[on_image], u[on_image], v[on_image]
-        if keep.size == 0:
-            return []
-        quads = corners_xyz[keep][:, _FACE_INDEX]  # (N, 5, 4, 3)
-        centre = quads.mean(2)
-        normal = np.cross(quads[:, :, 1] - quads[:, :, 0], quads[:, :, 3] - quads[:, :, 0])
-        cam3 = np.array([cam_xy[0], cam_xy[1], self.config.height_m])
-        to_cam = cam3 - centre
-        box_i, face_i = np.nonzero(np.einsum("nfk,nfk->nf", normal, to_cam) > 0)
-        if box_i.size == 0:
-            return []
-        depth = np.linalg.norm(to_cam[box_i, face_i], axis=1)
-        unit = normal[box_i, face_i]
-        unit = unit / (np.linalg.norm(unit, axis=1, keepdims=True) + 1e-12)
-        values = shade_fn(keep[box_i], unit, depth)
-        pts = np.rint(np.stack([u, v], -1) * 16).astype(np.int32)[:, _FACE_INDEX]  # (N, 5, 4, 2)
-        return list(zip(depth.tolist(), pts[box_i, face_i], values.tolist()))
-
-    def _select(self, centres: np.ndarray, cam_xy, heading, radius: np.ndarray) -> np.ndarray:
-        f, r = car_frame(centres, cam_xy, heading)
-        half = math.tan(math.radians(self.config.hfov_deg) / 2)
-        return np.flatnonzero((f + radius > 1.0) & (f - radius < self._object_distance_m) & (np.abs(r) < f * half + radius + 2))
-
-    def _face_radiance(self, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray, at_xy: np.ndarray,
-                       emission: np.ndarray | float = 0.0) -> np.ndarray:
-        """Radiance of box faces: albedo × (world light × sun/sky shading + headlights) +
-        emission, through fog, fading into the horizon sky towards the object draw distance
-        (so nothing pops into view)."""
-        lt = self.lighting
-        e = self._light_at(at_xy) * (0.35 + 0.65 * np.maximum(0.0, normal @ self._sun_dir))
-        if self._head is not None:
-            e = e + lt.headlight_intensity * 0.3 / np.maximum(depth, 2.0) ** 2
-        t = np.exp(-3.912 * depth / lt.visibility_m)
-        far = self._object_distance_m
-        fade = np.clip((far - depth) / (0.3 * far), 0.0, 1.0)
-        own = albedo * e + emission
-        return (own * fade + self._sky[int(max(self.cam.horizon_row, 0)), 0] * (1 - fade)) * t + lt.airlight * (1 - t)
-
-    def _box_faces(self, boxes: Boxes, cam_xy, heading) -> list:
-        idx = self._select(boxes.centre, cam_xy, heading, boxes.size[:, :2].max(1))
-        if idx.size == 0:
-            return []
-        corners = box_corners(boxes.centre[idx], boxes.heading[idx], boxes.size[idx], boxes.base[idx])
-        return self._project_faces(
-            corners, cam_xy, heading,
-            lambda n, normal, depth: self._face_radiance(boxes.albedo[idx[n]], normal, depth, boxes.centre[idx[n]],
-                                                         boxes.emission[idx[n]]),
-        )
-
-    def _vehicle_faces(self, vehicles, cam_xy, heading) -> list:
-        if not vehicles:
-            return []
-        centre = np.array([v.position for v in vehicles])
-        heads = np.array([v.heading for v in vehicles])
-        size = np.array([[v.LENGTH, v.WIDTH, VEHICLE_HEIGHT_M] for v in vehicles])
-        albedo = np.array([getattr(v, "albedo", 0.3) for v in vehicles])  # set by the env per episode
-        boxes = Boxes.standing(centre, heads, size, albedo)
-        faces = self._box_faces(boxes, cam_xy, heading)
-        if self.lighting.headlights:  # rear lamps: emissive patches on the rear faces
-            faces += self._rear_lamps(boxes, cam_xy, heading)
-        return faces
-
-    def _rear_lamps(self, boxes: Boxes, cam_xy, heading) -> list:
-        idx = self._select(boxes.centre, cam_xy, heading, boxes.size[:, :2].max(1))
-        out = []
-        for i in idx:
-            c, s = math.cos(boxes.heading[i]), math.sin(boxes.heading[i])
-            back = boxes.centre[i] - (boxes.size[i, 0] / 2 + 0.05) * np.array([c, s])
-            lamps = back + np.array([[-s, c]]) * np.array([[-0.7], [0.7]])
-            size = np.tile([[0.05, 0.35, 0.2]], (2, 1))
-            corners = box_corners(lamps, np.full(2, boxes.heading[i]), size, z0=0.8)
-            out += self._project_faces(corners, cam_xy, heading, lambda n, normal, depth: np.full(len(n), 0.5))
-        return out
-
-    def _tunnel_faces(self, cam_xy, heading) -> list:
-        out = []
-        for t in self.world.tunnels:
-            f, r = car_frame(t.centre, cam_xy, heading)
-            sel = np.flatnonzero((f > -8) & (f < self.config.draw_distance_m))
-            if sel.size == 0:
-                continue
-            lo, hi = max(sel.min() - 1, 0), min(sel.max() + 1, len(t.centre) - 1)
-            to_left = np.stack([np.sin(t.heading), -np.cos(t.heading)], 1)  # −r direction
-            left = t.centre + to_left * t.half_width_m
-            right = t.centre - to_left * t.half_width_m
-            quads = []
-            for i in range(lo, hi):
-                for wall in (left, right):
-                    quads.append(np.array([[*wall[i], 0], [*wall[i + 1], 0], [*wall[i + 1], t.height_m], [*wall[i], t.height_m]]))
-                quads.append(np.array([[*left[i], t.height_m], [*left[i + 1], t.height_m], [*right[i + 1], t.height_m],
-                                       [*right[i], t.height_m]]))
-            for end in (0, len(t.centre) - 1):  # portal walls around each opening
-                if lo <= end <= hi:
-                    quads += _portal(left[end], right[end], t.heading[end], t.height_m)
-            out += self._tunnel_quads(quads, cam_xy, heading)
-        return out
-
-    def _tunnel_quads(self, quads: list, cam_xy, heading) -> list:
-        """Concrete (albedo 0.4) lit by the tunnel lighting and the headlights; near-clipped."""
-        out = []
-        lt = self.lighting
-        for quad in quads:
-            f, r = car_frame(quad[:, :2], cam_xy, heading)
-            x, y, z = self.cam.to_camera(f, r, quad[:, 2] - self.config.height_m)
-            poly = _clip_near(np.stack([x, y, z], 1), PinholeCamera.NEAR_M)
-            if len(poly) < 3:
-                continue
-            u, v = self.cam.project((poly[:, 0], poly[:, 1], poly[:, 2]))
-            depth = float(np.mean(poly[:, 2]))
-            e = lt.tunnel_light * 0.4
-            if self._head is not None:
-                e += lt.headlight_intensity * 0.3 / max(depth, 2.0) ** 2
-            t = math.exp(-3.912 * depth / lt.visibility_m)
-            value = 0.4 * e * t + lt.airlight * (1 - t)
-            out.append((depth, np.rint(np.stack([u, v], 1) * 16).astype(np.int32), value))
-        return out
+        self.light.ensure(cam_xy)
+        lr0, lr1, lc0, lc1 = self._light_box
+        if lr1 == lr0 or lc1 == lc0:  # no ground within the draw distance
+            light = np.zeros((0, 0), np.float32)
+        else:
+            light = cv2.warpPerspective(self.light.levels[0], _car_to_texels(cam_xy, heading, LIGHT_RES_M, self.light.origin_px)
+                                        @ self._light_from, (lc1 - lc0, lr1 - lr0), flags=_WARP,
+                                        borderMode=cv2.BORDER_REPLICATE)
+        far = FAR_ALBEDO * float(self.illumination.at(cam_xy))
+        kernels.combine_lit_ground(out, albedo, light, self._weight, self._head_w, self._air, self._far_w, far, lr0, lc0)
 
     def _add_glare(self, image: np.ndarray, heading: float, covered: bool) -> None:
         if covered:
@@ -370,42 +259,17 @@ class DashcamRenderer:
         image[kr0 - r0 : kr1 - r0, kc0 - c0 : kc1 - c0] += self._glare[kr0:kr1, kc0:kc1]
 
 
-def box_corners(centre: np.ndarray, heading: np.ndarray, size: np.ndarray, z0: np.ndarray | float = 0.0) -> np.ndarray:
-    """(N, 8, 3) corners: bottom face (at height z0) then top face, same rotational order."""
-    z0 = np.broadcast_to(np.asarray(z0, dtype=float), (len(centre),))[:, None, None]
-    c, s = np.cos(heading), np.sin(heading)
-    hl, hw = size[:, 0] / 2, size[:, 1] / 2
-    local = np.stack([np.stack([hl, -hw], 1), np.stack([hl, hw], 1), np.stack([-hl, hw], 1), np.stack([-hl, -hw], 1)], 1)
-    xy = centre[:, None, :] + np.stack([local[..., 0] * c[:, None] - local[..., 1] * s[:, None],
-                                         local[..., 0] * s[:, None] + local[..., 1] * c[:, None]], -1)
-    ones = np.ones(xy.shape[:2] + (1,))
-    bottom = np.concatenate([xy, z0 * ones], -1)
-    top = np.concatenate([xy, (z0 + size[:, 2][:, None, None]) * ones], -1)
-    return np.concatenate([bottom, top], 1)
+def _level_scale(level: int) -> np.ndarray:
+    """Level-0 texel coordinates → level coordinates (texel centres: (x + ½)/2^L − ½)."""
+    scale = 0.5**level
+    return np.array([[scale, 0.0, 0.5 * scale - 0.5], [0.0, scale, 0.5 * scale - 0.5], [0.0, 0.0, 1.0]])
 
 
-def _portal(left: np.ndarray, right: np.ndarray, heading: float, height: float) -> list:
-    """Wall faces framing a tunnel opening (left, right and above)."""
-    side = (right - left) / (np.linalg.norm(right - left) + 1e-9)
-    far_l, far_r = left - side * 25, right + side * 25
-    top = height + 8
-    return [
-        np.array([[*far_l, 0], [*left, 0], [*left, top], [*far_l, top]]),
-        np.array([[*right, 0], [*far_r, 0], [*far_r, top], [*right, top]]),
-        np.array([[*left, height], [*right, height], [*right, top], [*left, top]]),
-    ]
-
-
-def _clip_near(poly: np.ndarray, near: float) -> np.ndarray:
-    """Sutherland–Hodgman clip of a camera-space polygon (N, 3) against z >= near."""
-    out = []
-    n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        ina, inb = a[2] >= near, b[2] >= near
-        if ina:
-            out.append(a)
-        if ina != inb:
-            t = (near - a[2]) / (b[2] - a[2])
-            out.append(a + t * (b - a))
-    return np.array(out)
+def _car_to_texels(cam_xy: np.ndarray, heading: float, res_m: float, origin_px: np.ndarray) -> np.ndarray:
+    """3×3 map of car-frame ground points (forward, right, 1) to texel coordinates of a
+    raster of res_m texels whose first texel is world texel origin_px."""
+    c, s = math.cos(heading), math.sin(heading)
+    inv = 1.0 / res_m
+    return np.array([[c * inv, -s * inv, cam_xy[0] * inv - origin_px[0]],
+                     [s * inv, c * inv, cam_xy[1] * inv - origin_px[1]],
+                     [0.0, 0.0, 1.0]])
