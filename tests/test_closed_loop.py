@@ -248,6 +248,7 @@ def check_reports(printed: dict, out_dir: Path, name: str, scenarios, episodes: 
             assert sum(1 for _ in container.decode(video=0)) == round(min(seconds, VIDEO_SECONDS) * 20)
 
 
+@pytest.mark.slow
 def test_evaluate_end_to_end_on_a_tiny_checkpoint(tiny_cache, tmp_path):  # noqa: F811
     ckpt = tmp_path / "tiny.safetensors"
     train_policy(PolicySpec(name="tiny", type="gefu", description="t", strategy="cmb"), tiny_cache,
@@ -293,6 +294,7 @@ def test_missing_checkpoint_with_no_build_prints_the_build_command(tmp_path):
     assert r.returncode == 2 and "is missing; build it with: gefu-sim collect" in r.stderr and "gefu-sim train" in r.stderr
 
 
+@pytest.mark.slow
 def test_sb3_baseline_trains_saves_and_drives(tmp_path):
     script = tmp_path / "sb3.py"
     script.write_text(f"""

@@ -121,6 +121,7 @@ def test_checkpoint_loads_without_pickle_and_round_trips_exactly(tmp_path, monke
     assert json.loads((tmp_path / "m.json").read_text()) == loaded_meta  # the readable copy says the same
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch):
     profile = get_profile("quick", **TINY)
     a = train_policy(spec(), tiny_cache, profile, tmp_path / "a.safetensors", progress=False)
@@ -170,6 +171,7 @@ def torchrun(script: Path, *args: str, timeout_s: float = 180) -> str:
     return out
 
 
+@pytest.mark.slow
 def test_ddp_two_processes_match_one_on_the_same_global_batch(tiny_cache, tmp_path):
     script = tmp_path / "ddp_train.py"
     script.write_text(f"""
@@ -237,6 +239,7 @@ summary = train_mod.train_policy(spec, {str(tiny_cache)!r}, profile, out / "ckpt
     assert saved.keys() == validated.keys() and all(torch.equal(saved[k], validated[k]) for k in saved)
 
 
+@pytest.mark.slow
 def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path):
     policy = tmp_path / "tiny_cmb.toml"
     policy.write_text(f'type = "gefu"\ndescription = "t"\nstrategy = "cmb"\ncheckpoint = "{tmp_path}/cmb.safetensors"\n')

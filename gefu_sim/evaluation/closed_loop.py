@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_write_text
@@ -117,6 +118,8 @@ def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs
     threads = torch.get_num_threads() if torch else None
     if torch:  # inference beside the env processes gets the cores they leave
         torch.set_num_threads(inference_threads(pool.n))
+    # numpy's BLAS threads spin between calls: beside the env processes they only steal cores.
+    blas = threadpool_limits(1, user_api="blas")
     try:
         for name, sc in scs.items():
             seeds = [s for n, s in todo if n == name]
@@ -129,6 +132,7 @@ def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs
             if frames:
                 write_video(video_dir / "videos" / f"{policy.name}_{name}.mp4", frames, fps=sc.policy_hz)
     finally:
+        blas.restore_original_limits()
         if torch:
             torch.set_num_threads(threads)  # the caller's setting, back
         if own:

@@ -38,8 +38,20 @@ def stack_obs(obs: list[dict]) -> dict[str, np.ndarray]:
     return {key: np.stack([o[key] for o in obs]) for key in obs[0]}
 
 
+def single_threaded() -> None:
+    """One env per core: OpenCV's thread pool and OpenBLAS's spinning threads would otherwise
+    fight the other envs for the cores (measured here: two env processes ran at 36 steps/s each
+    with OpenBLAS's 2 threads, 90 each with 1)."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    cv2.setNumThreads(1)
+    threadpool_limits(1)
+
+
 def _serve(conn, env_kwargs: dict) -> None:
     """Worker loop: one env, commands over a pipe; errors travel back as text."""
+    single_threaded()
     env = None
     try:
         while True:
