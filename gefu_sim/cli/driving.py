@@ -32,9 +32,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(format_table(result))
         print("headline: " + "; ".join(f"{s}: " + ", ".join(f"{k} {m[k]:.2f}" for k in HEADLINE)
                                        for s, m in result["scenarios"].items()))
+        videos = "" if (args.no_video or args.backend == "ray") else f" and videos/{spec.name}_<scenario>.mp4"
         print(f"{result['episodes_stored']} of {result['episodes_requested']} episodes in "
-              f"{args.out_dir}/store/{spec.name}.jsonl; wrote {args.out_dir}/{spec.name}.{{csv,json,md}} "
-              f"and videos/{spec.name}_<scenario>.mp4")
+              f"{args.out_dir}/store/{spec.name}.jsonl; wrote {args.out_dir}/{spec.name}.{{csv,json,md}}{videos}")
     return 0
 
 
