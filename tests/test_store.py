@@ -112,3 +112,17 @@ def test_merge_cli_refuses_what_is_not_a_store(tmp_path):
     r = subprocess.run([sys.executable, "-m", "gefu_sim.cli", "merge", str(tmp_path / "none.jsonl")],
                        capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 2 and "not a store file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_scenario_given_as_a_file_is_stored_under_its_own_name(tmp_path):
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "envs" / "racetrack.toml").read_text()
+    (tmp_path / "track.toml").write_text(text.replace('name = "racetrack"', 'name = "my_track"', 1))
+    r = evaluate_closed_loop(StraightPolicy(), [str(tmp_path / "track.toml")], n_envs=1, out_dir=tmp_path,
+                             **{**RUN, "episodes": 1})
+    assert list(r["scenarios"]) == ["my_track"] and r["episodes_stored"] == 1
+    assert [k.scenario for k in read_rows(store_path(tmp_path, "straight"))] == ["my_track"]
+    with pytest.raises(ValueError, match="two scenarios are named 'racetrack'"):
+        evaluate_closed_loop(StraightPolicy(), ["racetrack", str(Path(__file__).parents[1] / "envs" / "racetrack.toml")],
+                             n_envs=1, out_dir=None, **RUN)

@@ -19,6 +19,7 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_write_text
+from gefu_sim.config import ConfigError
 from gefu_sim.conventions import EVALUATION_SEED
 from gefu_sim.env.scenario import load_scenario
 from gefu_sim.evaluation.closed_loop_metrics import aggregate
@@ -56,9 +57,14 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
     to reuse (default: one made here and closed at the end). Returns the summary dict that
     `<out_dir>/<policy>.json` holds.
     """
-    scs = {name: load_scenario(name) for name in scenarios}
-    for sc in scs.values():  # a bad name, or inputs the policy cannot take, fail before any work
+    scs = {}  # by the scenario's own name: rows, the store and the tables use it, paths or not
+    for given in scenarios:  # a bad name, or inputs the policy cannot take, fail before any work
+        sc = load_scenario(given)
+        if sc.name in scs:
+            raise ConfigError(f"two scenarios are named {sc.name!r} ({given}); rename one (its `name` key)")
         policy.check(env_control(sc))
+        scs[sc.name] = sc
+    scenarios = list(scs)
     policy_fp = policy_fp or policy.name
     settings = {name: settings_fingerprint(sc, INTERVENTION_OFFSET_M) for name, sc in scs.items()}
 
