@@ -41,7 +41,7 @@ def stack_obs(obs: list[dict]) -> dict[str, np.ndarray]:
 def single_threaded() -> None:
     """One env per core: OpenCV's thread pool and OpenBLAS's spinning threads would otherwise
     fight the other envs for the cores (measured here: two env processes ran at 36 steps/s each
-    with OpenBLAS's 2 threads, 90 each with 1)."""
+    with OpenBLAS's 2 threads, ~75 each with 1: 151 steps/s for a pool of 2)."""
     import cv2
     from threadpoolctl import threadpool_limits
 
