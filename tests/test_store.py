@@ -97,6 +97,11 @@ def test_a_torn_last_line_is_dropped_with_a_warning(reference, tmp_path, capsys)
     torn.write_bytes(good + good.splitlines()[0][:40])  # a crash mid-append
     assert len(read_rows(torn)) == len(read_rows(path))
     assert "truncated row dropped" in capsys.readouterr().err
+    store = EpisodeStore(torn)  # a resumed run appends after the torn line: its rows stay readable
+    row = json.loads(good.splitlines()[0])
+    store.append({**row, "seed": 999})
+    assert len(read_rows(torn)) == len(read_rows(path)) + 1
+    capsys.readouterr()
     garbage = tmp_path / "garbage.jsonl"
     garbage.write_bytes(b'{"not": "a row"}\n' + good)
     assert len(read_rows(garbage)) == len(read_rows(path))

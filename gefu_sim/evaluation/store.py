@@ -96,6 +96,12 @@ class EpisodeStore:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self.rows = read_rows(self.path)
+        if self.path.exists() and self.path.stat().st_size:
+            with open(self.path, "rb") as fh:
+                fh.seek(-1, 2)
+                torn = fh.read(1) != b"\n"
+            if torn:  # end the torn line, so the next row does not join it and get dropped with it
+                append_line(self.path, "")
 
     def __contains__(self, key: EpisodeKey) -> bool:
         return key in self.rows
