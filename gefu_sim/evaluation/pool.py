@@ -136,6 +136,18 @@ class EnvPool:
             pairs = self._call("step", list(actions))
         return stack_obs([p[0] for p in pairs]), stack_infos([p[1] for p in pairs])
 
+    def send_step(self, i: int, action: np.ndarray) -> None:
+        """Start env i's step (processes only); `recv_step(i)` collects it. The caller can
+        compute the next env's action meanwhile: inference overlaps the other envs' physics."""
+        self._conns[i].send(("step", np.asarray(action, np.float32).reshape(-1)))
+
+    def recv_step(self, i: int) -> tuple[dict, dict]:
+        """Env i's obs and info after `send_step(i)`, with a batch axis of 1."""
+        status, reply = self._conns[i].recv()
+        if status != "ok":
+            raise RuntimeError(f"env worker failed:\n{reply}")
+        return stack_obs([reply[0]]), stack_infos([reply[1]])
+
     def topdown_image(self) -> np.ndarray:
         """Env 0's top-down view (RGB uint8), rendered only when asked (for videos)."""
         if self.n == 1:
