@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 from gefu_sim.conventions import RECORDING_SEED
-from gefu_sim.data.cache import Cache, build_cache, fingerprint
+from gefu_sim.data.cache import CROP, Cache, build_cache, fingerprint
 from gefu_sim.data.collect import record_scenario
 from gefu_sim.data.protocol import ProtocolConfig
 from gefu_sim.data.reader import DataError
@@ -45,14 +45,21 @@ def _recording_paths(profile: str) -> list[Path]:
     return [rec_dir / f"{name}_s{RECORDING_SEED}.hdf5" for name in TRAIN_SCENARIOS]
 
 
+def sim_data_fingerprint(profile: str) -> str | None:
+    """The fingerprint a cache of today's sim recordings would have (today's protocol, the
+    default crop); None while a recording is missing."""
+    paths = _recording_paths(profile)
+    return fingerprint(paths, ProtocolConfig(), CROP) if all(p.exists() for p in paths) else None
+
+
 def sim_cache_is_current(profile: str) -> bool:
     """True when every recording exists and the cache was built from them with today's protocol."""
     _, cache = sim_dirs(profile)
-    paths = _recording_paths(profile)
-    if not (cache.exists() and all(p.exists() for p in paths)):
+    expected = sim_data_fingerprint(profile)
+    if not (cache.exists() and expected is not None):
         return False
     try:
-        return Cache(cache).fingerprint == fingerprint(paths, ProtocolConfig(), 200)
+        return Cache(cache).fingerprint == expected
     except DataError:  # an unreadable or older-protocol cache is rebuilt
         return False
 
@@ -72,8 +79,7 @@ def sim_cache(profile: str, progress: bool = True) -> Path:
 def expected_data_fingerprint(spec: PolicySpec, profile: str) -> str | None:
     """The fingerprint of the data the spec trains on, today; None when that data is not here."""
     if spec.data == "sim":
-        paths = _recording_paths(profile)
-        return fingerprint(paths, ProtocolConfig(), 200) if all(p.exists() for p in paths) else None
+        return sim_data_fingerprint(profile)
     try:
         return Cache(spec.data).fingerprint if Path(spec.data).exists() else None
     except DataError:
