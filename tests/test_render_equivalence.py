@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +48,7 @@ import gefu_sim  # noqa: F401  (registers the ids, selects the offscreen SDL dri
 from gefu_sim.env.registration import make_env
 from gefu_sim.env.scenario import load_scenario
 from gefu_sim.render.camera import PinholeCamera
+from gefu_sim.render.scenery import VehicleSnapshot
 from gefu_sim.render.world import in_tunnel
 
 DATA = Path(__file__).parent / "data" / "dashcam_reference.npz"
@@ -58,17 +58,6 @@ EXTRA_TIMES_S = {"tunnel": (10.0, 15.0, 23.5), "fast": (9.5,), "glare": (14.0,),
 LOG_STEP = 1.0 / 1024  # log2 irradiance per uint16 code
 LOG_MIN = -32.0
 MAX_VEHICLES = 8
-
-
-@dataclass
-class _Car:
-    """What the dashcam reads of a highway-env vehicle."""
-
-    position: np.ndarray
-    heading: float
-    LENGTH: float
-    WIDTH: float
-    albedo: float
 
 
 def times_s(condition: str) -> tuple[float, ...]:
@@ -107,12 +96,12 @@ def scene_fingerprint(env) -> np.ndarray:
                      sum(lane.centre.sum() for lane in lanes)])
 
 
-def _cars(row: np.ndarray) -> list[_Car]:
+def _cars(row: np.ndarray) -> list[VehicleSnapshot]:
     cars = []
     for i in range(MAX_VEHICLES):
         x, y, h, length, width, albedo = row[4 + 6 * i: 10 + 6 * i]
         if not math.isnan(x):
-            cars.append(_Car(np.array([x, y]), float(h), float(length), float(width), float(albedo)))
+            cars.append(VehicleSnapshot(np.array([x, y]), float(h), float(length), float(width), float(albedo)))
     return cars
 
 

@@ -18,6 +18,7 @@ from gefu_sim.bench.common import pin_one_core, print_table, write_results
 from gefu_sim.bench.reference_dashcam import reference_renderer
 from gefu_sim.env.registration import make_env
 from gefu_sim.env.scenario import load_scenario
+from gefu_sim.render.scenery import VehicleSnapshot
 
 STEPS = 100
 RENDER_SUBSTEPS = 400  # 4 s of driving: the ground map scrolls about four times
@@ -53,17 +54,6 @@ def _median_rates(envs: dict, act, repeats: int) -> dict:
     return {name: float(np.median(r)) for name, r in rates.items()}
 
 
-@dataclasses.dataclass
-class _Car:
-    """A snapshot of what the dashcam reads of a vehicle."""
-
-    position: np.ndarray
-    heading: float
-    LENGTH: float
-    WIDTH: float
-    albedo: float
-
-
 class _Recorder:
     """Stands in for the env's renderer and keeps the arguments of every render call."""
 
@@ -71,7 +61,7 @@ class _Recorder:
         self.renderer, self.calls = renderer, []
 
     def render(self, position, heading, vehicles=(), tunnel_inside=False):
-        cars = [_Car(np.array(v.position), float(v.heading), v.LENGTH, v.WIDTH, getattr(v, "albedo", 0.3)) for v in vehicles]
+        cars = [VehicleSnapshot.of(v) for v in vehicles]
         self.calls.append((np.array(position), float(heading), cars, bool(tunnel_inside)))
         return self.renderer.render(position, heading, vehicles, tunnel_inside=tunnel_inside)
 

@@ -47,11 +47,6 @@ class _Worker:
         (row,) = rollout(self.policy, scenario, [seed], seconds, self.pool)
         return row
 
-    def pid(self) -> int:
-        import os
-
-        return os.getpid()
-
 
 class RayRunner:
     """`n_workers` actors sharing one policy; `run()` streams rows as episodes finish."""

@@ -12,6 +12,7 @@ arithmetic, dominated them for a few dozen boxes.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -21,6 +22,24 @@ from gefu_sim.render.camera import CameraConfig, PinholeCamera, car_frame
 from gefu_sim.render.illumination import WorldIllumination
 from gefu_sim.render.lighting import LightingConfig
 from gefu_sim.render.world import WorldContent
+
+
+@dataclass
+class VehicleSnapshot:
+    """What the dashcam reads of a highway-env vehicle, copied: render calls recorded from a
+    drive (the benchmark) or saved with reference images (the tests) replay with these."""
+
+    position: np.ndarray
+    heading: float
+    LENGTH: float
+    WIDTH: float
+    albedo: float
+
+    @classmethod
+    def of(cls, vehicle) -> VehicleSnapshot:
+        return cls(np.array(vehicle.position), float(vehicle.heading), vehicle.LENGTH, vehicle.WIDTH,
+                   getattr(vehicle, "albedo", 0.3))
+
 
 VEHICLE_HEIGHT_M = 1.5
 REAR_LAMP_RADIANCE = 0.5
