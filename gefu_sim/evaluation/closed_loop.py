@@ -72,7 +72,7 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
         return EpisodeKey(policy_fp, item[0], item[1], seconds, settings[item[0]])
 
     store = EpisodeStore(store_path(out_dir, policy.name)) if out_dir is not None else None
-    memory: dict[EpisodeKey, dict] = {}
+    rows: dict[EpisodeKey, dict] = store.rows if store is not None else {}  # the store's, or in memory
     todo = [item for item in work_list(scenarios, episodes, seed, shard) if store is None or key(item) not in store]
     total = sum(episode_steps(scs[name], seconds) for name, _ in todo)
     bar = tqdm(total=total, desc=f"evaluate {policy.name}", unit="step", disable=not progress or not todo)
@@ -81,8 +81,9 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
         row = {"policy": policy.name, "policy_fp": policy_fp, "seconds": seconds,
                "settings_fp": settings[row["scenario"]], "episode": row["seed"] - seed, **row}
         if store is not None:
-            store.append(row)
-        memory[EpisodeKey.of(row)] = row
+            store.append(row)  # also adds it to store.rows
+        else:
+            rows[EpisodeKey.of(row)] = row
 
     if todo and backend == "ray":
         from gefu_sim.evaluation.ray_backend import run_on_ray
@@ -92,7 +93,6 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
     elif todo:
         _run_local(policy, scs, todo, seed, seconds, n_envs, pool, out_dir if videos else None, keep, bar)
     bar.close()
-    rows = store.rows if store is not None else memory
     per_episode = [_flat(rows[key(item)]) for item in work_list(scenarios, episodes, seed) if key(item) in rows]
     summary = {}
     for name in scenarios:
