@@ -36,6 +36,11 @@ from gefu_sim.sensors.inputs import EventScaling, EventStatsAccumulator, crop
 CROP = 200
 BATCH = 256
 CHUNK = 32
+# Training reads samples in random order, so a compressed chunk is decompressed whole for one
+# sample: with 32 event frames per chunk (2.5 MB, past h5py's 1 MB chunk cache) one read took
+# 7 ms, which capped quick training at ~50 samples/s; one frame per chunk reads in 0.4 ms at
+# the same file size. Uncompressed APS chunks are read partially, so they keep CHUNK.
+EVENT_CHUNK = 1
 
 
 # Version 2: windows are (t, t + w] (a window owns the events and the APS frame stamped at its
@@ -85,8 +90,8 @@ class _Samples:
         for name, (shape, dtype) in spec.items():
             # Measured on sim data: lzf shrinks the sparse event counts ~9x but APS frames only ~1.4x
             # at most of the write time, so APS stays uncompressed.
-            compression = "lzf" if name == "events" else None
-            h5.create_dataset(name, (0, *shape), dtype=dtype, maxshape=(None, *shape), chunks=(CHUNK, *shape),
+            compression, chunk = ("lzf", EVENT_CHUNK) if name == "events" else (None, CHUNK)
+            h5.create_dataset(name, (0, *shape), dtype=dtype, maxshape=(None, *shape), chunks=(chunk, *shape),
                               compression=compression)
 
     def append(self, batch: dict[str, np.ndarray]) -> None:
