@@ -83,7 +83,7 @@ def stage_commits(study: StudyConfig, clock: StageClock) -> list[str]:
     """The commits whose code produced the results: from the stage clock and the checkpoints."""
     commits = set(clock.commits.values())
     for name in study.models:
-        for seed in study.training_seeds:
+        for seed in study.seeds_of(name):
             path = load_policy_spec(name).checkpoint_path(study.profile, training_seed=seed)
             if path.exists():
                 commits.add(str(read_meta(path).get("git_commit", "unknown")))
@@ -102,7 +102,7 @@ def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None
     profile = get_profile(profile_name)
     for name in study.models:
         spec = load_policy_spec(name)
-        for seed in study.training_seeds:
+        for seed in study.seeds_of(name):
             path = spec.checkpoint_path(profile_name, training_seed=seed)
             label = seed_name(name, seed)
             # The study also retrains when the profile's definition changed since.
@@ -130,7 +130,8 @@ def open_loop_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> 
 
     profile_name = study.profile
     out = results_dir() / "open_loop" / cache_path.stem
-    stamp = {n: policy_fingerprint(load_policy_spec(n), profile_name) for n in study.models}
+    stamp = {seed_name(n, k): policy_fingerprint(load_policy_spec(n), profile_name, k)
+             for n in study.models for k in study.seeds_of(n)}
     stamp_path, metrics = out / "stamp.json", out / "metrics.csv"
     # The stamp also holds the metrics file's hash: a metrics.csv replaced since (a checkout of
     # older results, say) no longer matches, and the stage runs again.
@@ -139,7 +140,8 @@ def open_loop_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> 
         return out
     _log("open loop: " + ", ".join(study.models))
     clock.run("open loop", evaluate_offline, [load_policy_spec(n) for n in study.models], cache_path,
-              results_dir() / "open_loop", profile=profile_name)
+              results_dir() / "open_loop", profile=profile_name,
+              training_seeds={n: study.seeds_of(n) for n in study.models})
     atomic_write_text(stamp_path, json.dumps({**stamp, "metrics": _sha(metrics)}))
     return out
 
@@ -159,7 +161,7 @@ def closed_loop_stage(study: StudyConfig, clock: StageClock, backend: str = "loc
     pool = EnvPool(n_envs, intervention_offset_m=INTERVENTION_OFFSET_M) if backend == "local" else None
     try:
         plan = study.closed_loop
-        runs = [(name, seed) for name in study.models for seed in study.training_seeds] + [(n, 0) for n in study.baselines]
+        runs = [(name, seed) for name in study.policies for seed in study.seeds_of(name)]
         for name, seed in runs:  # every training seed's checkpoint drives the same episodes
             spec = load_policy_spec(name)
             policy = make_policy(spec, study.profile, training_seed=seed)
@@ -211,8 +213,7 @@ def study_rows(study: StudyConfig, closed: dict[str, dict]) -> dict[str, list[di
     carries its `training_seed`, which the claims pair by)."""
     rows = {}
     for name in study.policies:
-        seeds = study.training_seeds if name in study.models else (0,)
-        found = [r for s in seeds for r in closed.get(seed_name(name, s), {}).get("per_episode", [])]
+        found = [r for s in study.seeds_of(name) for r in closed.get(seed_name(name, s), {}).get("per_episode", [])]
         if found:
             rows[name] = found
     return rows

@@ -7,6 +7,8 @@ report and the CLI defaults read — one file instead of constants spread over m
     models          trained policies, scored open and closed loop
     baselines       closed-loop-only policies (expert ceiling, zero-steering floor, RL)
     training_seeds  each model is trained once per seed (study v2: ≥ 3)
+    single_seed_models  models trained with the first seed only (comparison rows outside the
+                    claims, where a CPU budget cannot afford every seed)
     [data]          train_minutes / test_minutes per condition
     [closed_loop]   episodes (per condition and training seed), seconds, seed (first episode)
 """
@@ -58,6 +60,7 @@ class StudyConfig:
     models: tuple[str, ...]
     baselines: tuple[str, ...]
     training_seeds: tuple[int, ...] = (0,)
+    single_seed_models: tuple[str, ...] = ()
     data: DataPlan = dataclasses.field(default_factory=DataPlan)
     closed_loop: ClosedLoopPlan = dataclasses.field(default_factory=ClosedLoopPlan)
     source: str = ""
@@ -71,14 +74,22 @@ class StudyConfig:
         seeds = self.training_seeds
         require(len(seeds) > 0 and all(isinstance(s, int) and s >= 0 for s in seeds) and len(set(seeds)) == len(seeds),
                 "training_seeds", list(seeds), "distinct integers >= 0")
-        for key in ("conditions", "tracks", "models", "baselines"):
+        for key in ("conditions", "tracks", "models", "baselines", "single_seed_models"):
             names = getattr(self, key)
             require(len(set(names)) == len(names), key, list(names), "a list without repeats")
+        require(set(self.single_seed_models) <= set(self.models), "single_seed_models", list(self.single_seed_models),
+                "a subset of models")
 
     @property
     def scenarios(self) -> tuple[str, ...]:
         """Everything driven closed loop: the conditions, then the tracks."""
         return self.conditions + self.tracks
+
+    def seeds_of(self, policy: str) -> tuple[int, ...]:
+        """The training seeds a policy of the study has checkpoints for; (0,) for baselines."""
+        if policy not in self.models:
+            return (0,)
+        return self.training_seeds[:1] if policy in self.single_seed_models else self.training_seeds
 
     @property
     def policies(self) -> tuple[str, ...]:
@@ -101,7 +112,7 @@ def load_study(name_or_path: str | Path) -> StudyConfig:
         raise ConfigError(f"unknown study {text!r}; choose one of {', '.join(study_names())} or pass a .toml path")
     shown = shown_path(path)
     table = dict(load_toml(path))
-    for key in ("conditions", "tracks", "models", "baselines", "training_seeds"):
+    for key in ("conditions", "tracks", "models", "baselines", "training_seeds", "single_seed_models"):
         if key in table:
             if not isinstance(table[key], list):
                 raise ConfigError(f"{shown}: {key} must be a list, got {table[key]!r}")

@@ -1,6 +1,7 @@
 """The study report: its answers must follow from the numbers it is given."""
 
 import csv
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -69,9 +70,14 @@ def study(tmp_path):
     return cache, open_dir, results, clock, tmp_path
 
 
+def quick_with_tracks():
+    """The quick study with highway-env's tracks (the full study drives them; the quick one not)."""
+    return dataclasses.replace(load_study("quick"), tracks=TRACK_SCENARIOS)
+
+
 def test_report_answers_follow_the_numbers(study):
     cache, open_dir, results, clock, root = study
-    path = write_report(load_study("quick"), cache, open_dir, results, 42.0, "gefu-sim reproduce --profile quick", clock.stages,
+    path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --profile quick", clock.stages,
                         "test machine", root, ["abc123"])
     text = path.read_text()
     # Offsets rise with RMSE and autonomy falls (two conditions × six models): ρ = +1 and −1.
@@ -133,7 +139,7 @@ def test_the_claims_section_follows_claims_json(study):
     claims = build_claims(rows, conditions=DEFAULT_SCENARIOS)
     validate_claims(claims)
     assert claims["claims"]
-    path = write_report(load_study("quick"), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
+    path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
                         "test machine", root, ["abc123"], claims=claims)
     text = path.read_text()
     assert "## Claims, tested on paired episodes" in text
@@ -146,7 +152,7 @@ def test_the_sensor_table_goes_into_the_report(study):
 
     cache, open_dir, results, clock, root = study
     rows = [{key: ("night" if key == "condition" else 1.5 + k) for k, (key, _, _) in enumerate(COLUMNS)}]
-    path = write_report(load_study("quick"), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
+    path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
                         "test machine", root, ["abc123"], sensors=rows)
     text = path.read_text()
     assert "## What each condition does to each sensor" in text and format_markdown(rows).strip() in text
@@ -156,6 +162,6 @@ def test_the_label_table_goes_into_the_report(study):
     cache, open_dir, results, clock, root = study
     rows = [{"condition": "night", "n": 640, "label_std_deg": 12.3, "road_std_deg": 11.0, "remainder_std_deg": 5.5,
              "road_share": 0.8}]
-    path = write_report(load_study("quick"), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
+    path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
                         "test machine", root, ["abc123"], labels=rows)
     assert "| night | 640 | 12.3 | 11.0 | 5.5 | 0.80 |" in path.read_text()

@@ -12,10 +12,13 @@ from gefu_sim.study import PROFILE_STUDY, load_study, profile_study, study_names
 def test_shipped_studies_load_and_the_defaults_agree_with_the_quick_study():
     assert {"quick", "full"} <= set(study_names())
     quick = load_study("quick")
-    assert quick.profile == "quick" and quick.conditions == DEFAULT_SCENARIOS and quick.tracks == TRACK_SCENARIOS
-    assert quick.scenarios == DEFAULT_SCENARIOS + TRACK_SCENARIOS
+    assert quick.profile == "quick" and quick.conditions == DEFAULT_SCENARIOS and quick.tracks == ()
+    assert quick.scenarios == DEFAULT_SCENARIOS and len(quick.training_seeds) >= 3
+    assert quick.seeds_of("dbl") == quick.training_seeds and quick.seeds_of("expert") == (0,)
+    assert all(quick.seeds_of(m) == quick.training_seeds[:1] for m in quick.single_seed_models)
     assert {"aps", "dvs", "cmb", "dbl"} <= set(quick.models) and {"expert", "straight"} <= set(quick.baselines)
     full = load_study("full")
+    assert full.tracks == TRACK_SCENARIOS and full.single_seed_models == ()
     assert full.profile == "paper" and full.closed_loop.episodes >= 10  # tens of episodes per condition, for a cluster
     for profile, name in PROFILE_STUDY.items():
         assert profile_study(profile).name == name
@@ -40,6 +43,7 @@ def test_the_pipeline_records_the_studys_conditions():
     ('profile = "quick"\nconditions = ["day"]\nmodels = ["aps"]\n[data]\ntrain_minutes = -1', "train_minutes"),
     ('profile = "quick"\nconditions = ["day"]\nmodels = ["aps"]\ncolour = "red"', "colour"),
     ('profile = "quick"\nconditions = ["day"]\nmodels = ["aps"]\ntraining_seeds = [0, 0]', "training_seeds"),
+    ('profile = "quick"\nconditions = ["day"]\nmodels = ["aps"]\nsingle_seed_models = ["dbl"]', "single_seed_models"),
 ])
 def test_a_bad_study_file_is_one_clear_error(tmp_path, text, message):
     path = tmp_path / "s.toml"
@@ -78,7 +82,8 @@ def test_closed_loop_rows_carry_the_training_seed_and_the_study_pools_them():
     assert row["training_seed"] == 2 and "training_seed" not in result["intervals"]["day"]
 
     study = load_study("quick")
-    study = type(study)(**{**study.__dict__, "training_seeds": (0, 1), "models": ("dbl",), "baselines": ("expert",)})
+    study = type(study)(**{**study.__dict__, "training_seeds": (0, 1), "models": ("dbl",), "baselines": ("expert",),
+                           "single_seed_models": ()})
     closed = {"dbl": {"per_episode": [{"scenario": "day", "seed": 100, "training_seed": 0}]},
               "dbl_seed1": {"per_episode": [{"scenario": "day", "seed": 100, "training_seed": 1}]},
               "expert": {"per_episode": [{"scenario": "day", "seed": 100}]}}

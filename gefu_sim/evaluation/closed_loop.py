@@ -30,9 +30,10 @@ from gefu_sim.media import write_video
 from gefu_sim.policies.base import Policy
 
 # The conditions and tracks a study drives are named in its definition (studies/*.toml,
-# gefu_sim/study.py); these are the quick study's, for callers without one (benchmarks, tests).
-# tests/test_study.py checks that the two agree. The tracks are highway-env's own: tighter curves
-# (radii down to 15 m) and no training data from them, so they test transfer.
+# gefu_sim/study.py); these are the quick study's conditions and the full study's tracks, for
+# callers without one (benchmarks, tests); tests/test_study.py checks that they agree. The tracks
+# are highway-env's own: tighter curves (radii down to 15 m) and no training data from them, so
+# they test transfer.
 DEFAULT_SCENARIOS = ("day", "dusk", "night", "tunnel", "glare", "fog", "stop_and_go", "fast")
 TRACK_SCENARIOS = ("racetrack", "lane_keeping")
 HEADLINE = ("autonomy_pct", "mean_abs_offset_m", "in_lane_pct", "offroad_rate", "completion_pct")

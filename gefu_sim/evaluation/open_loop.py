@@ -9,6 +9,7 @@ DDD17 numbers and the figures go to results/open_loop/<data>/.
 from __future__ import annotations
 
 import csv
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from gefu_sim.data.protocol import TEST, ProtocolConfig
 from gefu_sim.data.reader import detect_format, open_h5
 from gefu_sim.errors import UserError
 from gefu_sim.evaluation.metrics import bootstrap
+from gefu_sim.policies.base import seed_name
 from gefu_sim.policies.gefu_model import GefuModel
 from gefu_sim.policies.specs import PolicySpec
 
@@ -77,17 +79,21 @@ def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
 
 
 def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path = Path("results/open_loop"),
-                     profile: str | None = None, progress: bool = True, n_boot: int = 1000) -> dict:
+                     profile: str | None = None, progress: bool = True, n_boot: int = 1000,
+                     training_seeds: Mapping[str, Sequence[int]] | None = None) -> dict:
+    """Score each spec's checkpoint on the cache's test split; `training_seeds` (policy → seeds)
+    scores a study's further seeds too, filed as `<name>_seed<k>` (seed_name)."""
     models = {}
     for spec in specs:
         if spec.type != "gefu":
             raise UserError(f"policy {spec.name} ({spec.type}) has no open-loop model; evaluate-offline scores "
                             f"GEFU/PilotNet checkpoints")
-        ckpt = spec.checkpoint_path(profile)
-        if not ckpt.exists():
-            raise UserError(f"policy {spec.name}: checkpoint {ckpt} is missing; train it with "
-                            f"`gefu-sim train --policy {spec.name} --data CACHE`")
-        models[spec.name] = (spec, GefuModel(ckpt, strategy=spec.strategy))
+        for seed in (training_seeds or {}).get(spec.name, (0,)):
+            ckpt = spec.checkpoint_path(profile, training_seed=seed)
+            if not ckpt.exists():
+                raise UserError(f"policy {seed_name(spec.name, seed)}: checkpoint {ckpt} is missing; train it with "
+                                f"`gefu-sim train --policy {spec.name} --data CACHE`")
+            models[seed_name(spec.name, seed)] = (spec, GefuModel(ckpt, strategy=spec.strategy))
     window = next(iter(models.values()))[1].window_ms
     cache_path = resolve_data(data, window)
     cache = Cache(cache_path)

@@ -36,8 +36,9 @@ class TrainProfile:
 PROFILES = {
     # The paper and Maqueda et al.'s code: ResNet50 at 200×200, batch 32, Adam 1e-4, decay 1e-4, 100 epochs.
     "paper": TrainProfile("paper", "resnet50", None, 32, 1e-4, 1e-4, 100, 10),
-    # Minutes on 2 CPU cores: ResNet18 on the crop resized to 64×64, a higher learning rate.
-    "quick": TrainProfile("quick", "resnet18", 64, 32, 1e-3, 1e-4, 8, 3, max_train_samples=4000),
+    # Minutes on 2 CPU cores: ResNet18 on the crop resized to 64×64, a higher learning rate;
+    # 6 epochs of 3,000 samples (~2.5 min for GEFU@1) so the quick study affords 3 training seeds.
+    "quick": TrainProfile("quick", "resnet18", 64, 32, 1e-3, 1e-4, 6, 3, max_train_samples=3000),
 }
 
 
