@@ -17,8 +17,10 @@ from gefu_sim.atomic import atomic_write_text
 from gefu_sim.data.cache import Cache
 from gefu_sim.data.protocol import SLOW, TEST
 from gefu_sim.env.scenario import load_scenario
+from gefu_sim.evaluation.claims import POOLED, POOLED_PAIRS
 from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
-from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S, paired_difference
+from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
+from gefu_sim.evaluation.verdicts import metric_rule
 from gefu_sim.models.checkpoint import git_commit
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.study import StudyConfig
@@ -62,16 +64,6 @@ def _cl_mean(study: StudyConfig, results, policy, key) -> float:
 
 def _has(study: StudyConfig, results, policy, key) -> bool:
     return all(key in results[policy]["intervals"].get(s, {}) for s in study.conditions)
-
-
-def _verdict(ma: dict, mb: dict, higher_better: bool) -> str:
-    """'better' / 'worse' when the 95 % intervals are apart, 'overlap' or 'equal' otherwise."""
-    if ma["mean"] == mb["mean"]:
-        return "equal"
-    apart = np.isfinite(ma["lo"]) and np.isfinite(mb["lo"]) and (ma["lo"] > mb["hi"] or mb["lo"] > ma["hi"])
-    if not apart:
-        return "overlap"
-    return "better" if (ma["mean"] > mb["mean"]) == higher_better else "worse"
 
 
 def _minutes(cache: Cache) -> float:
@@ -210,32 +202,33 @@ def _closed_loop(results_dir: Path) -> list[str]:
 FUSION_QUESTIONS = (("night", "aps"), ("glare", "aps"), ("tunnel", "aps"), ("stop_and_go", "dvs"))
 
 
-POOLED_PAIRS = (("cmb", "aps"), ("dbl", "aps"), ("cmb", "dvs"), ("dbl", "dvs"), ("cmb", "dbl"))
+def _claim_index(claims: dict | None) -> dict[tuple[str, str, str, str], dict]:
+    """claims.json's entries by (policy_a, policy_b, condition, metric)."""
+    return {(e["policy_a"], e["policy_b"], e["condition"], e["metric"]): e for e in (claims or {}).get("claims", [])}
 
 
-def _difference(d: dict, unit: str, lower_better: bool) -> str:
-    """'+0.02 [-0.01, +0.05] m — cannot tell'; 'better' or 'worse' where the interval excludes 0."""
-    n = 2 if unit == "m" else 1
-    text = f"{d['mean']:+.{n}f} [{d['lo']:+.{n}f}, {d['hi']:+.{n}f}] {unit}"
-    if not (np.isfinite(d["lo"]) and (d["lo"] > 0 or d["hi"] < 0)):
-        return text + " — cannot tell"
-    return text + (" — better" if (d["mean"] < 0) == lower_better else " — worse")
+def _cell(entry: dict | None) -> str:
+    """'+0.02 [-0.01, +0.05] — inconclusive' from a claims entry (the paired difference a − b,
+    its 95 % t-interval and verdict), at the metric's precision; blank where it was not decided."""
+    if entry is None:
+        return ""
+    d = metric_rule(entry["metric"]).decimals
+    return (f"{entry['difference']:+.{d}f} [{entry['ci_low']:+.{d}f}, {entry['ci_high']:+.{d}f}] — "
+            f"{entry['verdict']}")
 
 
-def _pooled(study: StudyConfig, results) -> list[str]:
-    """Fusion vs single modality over all conditions, episodes paired by road (scenario, seed)."""
-    pairs = [(a, b) for a, b in POOLED_PAIRS if "per_episode" in results.get(a, {}) and "per_episode" in results.get(b, {})]
+def _pooled(index: dict) -> list[str]:
+    """Fusion vs single modality pooled over the conditions, from claims.json (condition POOLED)."""
+    pairs = [(a, b) for a, b in POOLED_PAIRS if (a, b, POOLED, "mean_abs_offset_m") in index]
     if not pairs:
         return []
     lines = ["**Pooled over the conditions.** Every policy drove the same roads (condition and seed), so episodes "
-             "pair up; the mean difference over the pairs, with its 95 % t-interval, removes the spread the two "
-             "policies share (some roads and conditions are harder for everyone):", "",
-             "| comparison | pairs | Δ mean abs offset | Δ autonomy |", "|---|---|---|---|"]
+             "pair up across all conditions; the paired difference removes the spread the two policies share (some "
+             "roads and conditions are harder for everyone):", "",
+             "| comparison | pairs | Δ mean abs offset (m) | Δ autonomy (points) |", "|---|---|---|---|"]
     for a, b in pairs:
-        ra, rb = ([r for r in results[p]["per_episode"] if r["scenario"] in study.conditions] for p in (a, b))
-        off, aut = paired_difference(ra, rb, "mean_abs_offset_m"), paired_difference(ra, rb, "autonomy_pct")
-        lines.append(f"| {a.upper()} − {b.upper()} | {off['n']} | {_difference(off, 'm', True)} | "
-                     f"{_difference(aut, 'points', False)} |")
+        off, aut = index[(a, b, POOLED, "mean_abs_offset_m")], index.get((a, b, POOLED, "autonomy_pct"))
+        lines.append(f"| {a.upper()} − {b.upper()} | {off['n_pairs']} | {_cell(off)} | {_cell(aut)} |")
     return lines + [""]
 
 
@@ -267,38 +260,40 @@ def _tracks(study: StudyConfig, results, results_dir: Path) -> list[str]:
     return lines + [""]
 
 
-def _questions(study: StudyConfig, ol, results, rho_off, rho_aut, n_pairs) -> list[str]:
-    """The paper's claims as a table of fusion-vs-single-modality comparisons, then the verdicts."""
+def _questions(study: StudyConfig, ol, results, claims: dict | None, rho_off, rho_aut, n_pairs) -> list[str]:
+    """The paper's claims as a table of fusion-vs-single-modality comparisons (verdicts from
+    claims.json), then CMB vs DBL and whether open-loop RMSE predicts driving."""
     cl = study.closed_loop
+    index = _claim_index(claims)
     lines = ["## The paper's questions, answered from these numbers", "",
              "**Does fusion beat grayscale at night, in glare and in tunnels, and events in stop-and-go?** Each cell: "
-             "fusion vs the single modality; *better*/*worse* only where the 95 % intervals are apart.", "",
-             "| condition | comparison | autonomy (%) | mean abs offset (m) | open-loop RMSE (°) |", "|---|---|---|---|---|"]
+             "the paired difference fusion − single modality over the episodes both drove, its 95 % t-interval and "
+             "the verdict of `claims.json` (*better*/*worse*: the interval excludes 0; *equivalent*: it lies inside "
+             "the metric's margin; else *inconclusive*).", "",
+             "| condition | comparison | pairs | Δ autonomy (points) | Δ mean abs offset (m) | open-loop RMSE (°) |",
+             "|---|---|---|---|---|---|"]
     tally = {"offset": [], "rmse": []}
     for sc, single in FUSION_QUESTIONS:
         for f in ("cmb", "dbl"):
-            if f not in results or single not in results:
+            aut, off = (index.get((f, single, sc, m)) for m in ("autonomy_pct", "mean_abs_offset_m"))
+            if aut is None and off is None:
                 continue
-            cells = []
-            for key, higher in (("autonomy_pct", True), ("mean_abs_offset_m", False)):
-                ma, mb = _cl(results, f, sc, key), _cl(results, single, sc, key)
-                v = _verdict(ma, mb, higher)
-                cells.append(f"{ma['mean']:.2f} vs {mb['mean']:.2f} — {v}")
-                if key == "mean_abs_offset_m":
-                    tally["offset"].append(v)
+            if off is not None:
+                tally["offset"].append(off["verdict"])
+            rmse = ""
             if (f, sc) in ol and (single, sc) in ol:
                 ra, rb = float(ol[(f, sc)]["rmse_deg"]), float(ol[(single, sc)]["rmse_deg"])
-                cells.append(f"{ra:.1f} vs {rb:.1f} — {'lower' if ra < rb else 'higher'}")
+                rmse = f"{ra:.1f} vs {rb:.1f} — {'lower' if ra < rb else 'higher'}"
                 tally["rmse"].append(ra < rb)
-            else:
-                cells.append("")
-            lines.append(f"| {sc} | {f.upper()} vs {single.upper()} | " + " | ".join(cells) + " |")
+            pairs = (off or aut)["n_pairs"]
+            lines.append(f"| {sc} | {f.upper()} vs {single.upper()} | {pairs} | {_cell(aut)} | {_cell(off)} | {rmse} |")
     n = len(tally["offset"])
-    lines += ["", f"Over these {n} comparisons fusion keeps the car closer to the lane centre in "
-              f"{tally['offset'].count('better')}, further from it in {tally['offset'].count('worse')}, and cannot be told "
-              f"apart in {n - tally['offset'].count('better') - tally['offset'].count('worse')}; open loop its RMSE is lower in "
-              f"{sum(tally['rmse'])} of {len(tally['rmse'])}.", ""]
-    lines += _pooled(study, results)
+    counts = {v: tally["offset"].count(v) for v in ("better", "worse", "equivalent", "inconclusive")}
+    lines += ["", f"Over these {n} comparisons fusion keeps the car closer to the lane centre in {counts['better']}, "
+              f"further from it in {counts['worse']}, as close within the margin in {counts['equivalent']}, and cannot be "
+              f"told apart in {counts['inconclusive']}; open loop its RMSE is lower in {sum(tally['rmse'])} of "
+              f"{len(tally['rmse'])}.", ""]
+    lines += _pooled(index)
     easy = [sc for sc in study.conditions
             if "straight" in results and _cl(results, "straight", sc, "autonomy_pct")["mean"] >= 99]
     if easy:
@@ -439,7 +434,7 @@ def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: 
     lines += _labels(labels)
     lines += _closed_loop(results_dir)
     lines += _tracks(study, results, results_dir)
-    lines += _questions(study, ol, results, rho_off, rho_aut, len(xs))
+    lines += _questions(study, ol, results, claims, rho_off, rho_aut, len(xs))
     lines += _claims(claims)
     lines += _differences(study, ol, cache)
     lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits)

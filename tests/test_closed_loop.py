@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
-from gefu_sim.evaluation.closed_loop_metrics import aggregate, episode_metrics, paired_difference
+from gefu_sim.evaluation.closed_loop_metrics import aggregate, episode_metrics
+from gefu_sim.evaluation.verdicts import pair_rows, paired_differences
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import train_policy
 from gefu_sim.policies.base import EnvControl, ExpertPolicy, GefuPolicy, Policy, StraightPolicy
@@ -55,17 +56,6 @@ def test_metrics_on_a_hand_made_trajectory():
     assert agg["x"]["mean"] == 2.0 and agg["x"]["lo"] == pytest.approx(2 - 12.7062047 * np.sqrt(2) / np.sqrt(2))
 
 
-def test_paired_difference_matches_episodes_by_road():
-    road = {("day", 100): 0.0, ("day", 101): 5.0, ("night", 100): 10.0}  # shared difficulty
-    a = [{"scenario": sc, "seed": sd, "x": v + 1.0} for (sc, sd), v in road.items()]
-    b = [{"scenario": sc, "seed": sd, "x": v} for (sc, sd), v in reversed(road.items())]
-    b.append({"scenario": "fog", "seed": 100, "x": 99.0})  # no partner in a: left out
-    d = paired_difference(a, b, "x")
-    assert d["n"] == 3 and d["mean"] == pytest.approx(1.0) and d["hi"] - d["lo"] == pytest.approx(0.0)
-    unpaired = aggregate([{"x": r["x"]} for r in a])["x"]  # the roads' spread swamps the same 1.0 shift
-    assert unpaired["hi"] - unpaired["lo"] > 10
-
-
 def test_env_control_converts_wheel_angles_with_the_sign_convention():
     c = EnvControl(steering_ratio=16.0, max_steer_rad=0.2)
     left = c.action_from_wheel_deg(np.array([45.0]))
@@ -99,7 +89,8 @@ def test_metrics_rank_the_expert_above_zero_steering_on_every_paired_episode():
         assert e["mean_abs_offset_m"] < 0.9 * s["mean_abs_offset_m"], (e["seed"], e["mean_abs_offset_m"],
                                                                         s["mean_abs_offset_m"])
         assert e["expert_rmse_deg"] < 1e-3 and s["expert_rmse_deg"] > 20  # the expert's own, through float32 actions
-    assert paired_difference(expert, straight, "autonomy_pct")["lo"] > 0  # decided from 2 pairs
+    pairs = pair_rows(expert, straight, ("scenario", "seed"))
+    assert paired_differences(*pairs.values("autonomy_pct")).ci_low > 0  # decided from 2 pairs
 
 
 class _SensorAndStatePolicy(Policy):

@@ -199,6 +199,10 @@ def test_cache_statistics_splits_and_dataset(tmp_path):
     from gefu_sim.sensors.event_frames import event_histogram
     expected = crop(event_histogram(first.events, W, H), 200, 200)
     np.testing.assert_array_equal(cache.sample(0)[1], expected)
+    # training reads samples in random order: one compressed event frame per chunk (a random read
+    # of a 32-frame chunk decompressed all 32: 7 ms per sample)
+    with h5py.File(tmp_path / "cache.h5") as h5:
+        assert h5["events"].chunks == (1, 2, 200, 200) and h5["events"].compression == "lzf"
     ds = CacheDataset(cache, cache.indices(TRAIN), InputSpec("cmb", size=64))
     loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2)
     x, y = next(iter(loader))

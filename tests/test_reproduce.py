@@ -75,10 +75,17 @@ def quick_with_tracks():
     return dataclasses.replace(load_study("quick"), tracks=TRACK_SCENARIOS)
 
 
+def _claims(results):
+    from gefu_sim.evaluation.claims import build_claims
+
+    return build_claims({p: r["per_episode"] for p, r in results.items() if r.get("per_episode")},
+                        conditions=DEFAULT_SCENARIOS)
+
+
 def test_report_answers_follow_the_numbers(study):
     cache, open_dir, results, clock, root = study
     path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --profile quick", clock.stages,
-                        "test machine", root, ["abc123"])
+                        "test machine", root, ["abc123"], claims=_claims(results))
     text = path.read_text()
     # Offsets rise with RMSE and autonomy falls (two conditions × six models): ρ = +1 and −1.
     assert "Over 12 (model, condition) pairs" in text
@@ -87,11 +94,16 @@ def test_report_answers_follow_the_numbers(study):
     assert "mean abs offset is +1.00" in text and "autonomy -1.00" in text
     assert "CMB ≥ DBL hold?** Open loop: RMSE 10.00° (CMB) vs 20.00° (DBL) — holds" in text
     assert "Caveat: in fog even the zero-steering" in text  # only where it kept 100 %
-    assert "| night | CMB vs APS | 89.00 vs 69.00 — better | 0.11 vs 0.31 — better | 11.0 vs 31.0 — lower |" in text
-    assert "Over these 8 comparisons fusion keeps the car closer to the lane centre in 8," in text
+    # Verdicts from claims.json: CMB's constant 0.20 m / 20-point lead over APS is certain from
+    # 2 pairs, DBL's ±0.3 m wobble around its 0.10 m lead is not.
+    assert ("| night | CMB vs APS | 2 | +20.0 [+20.0, +20.0] — better | -0.200 [-0.200, -0.200] — better | "
+            "11.0 vs 31.0 — lower |") in text
+    assert "| night | DBL vs APS | 2 | +10.0 [+10.0, +10.0] — better | -0.100 [-3.912, +3.712] — inconclusive |" in text
+    assert ("Over these 8 comparisons fusion keeps the car closer to the lane centre in 4, further from it in 0, as "
+            "close within the margin in 0, and cannot be told apart in 4;") in text
     # Pooled over conditions, paired by road: a constant shift is certain, DBL's wobble is not.
-    assert "| CMB − APS | 16 | -0.20 [-0.20, -0.20] m — better | +20.0 [+20.0, +20.0] points — better |" in text
-    assert "| CMB − DBL | 16 | -0.10 [-0.27, +0.07] m — cannot tell |" in text
+    assert "| CMB − APS | 16 | -0.200 [-0.200, -0.200] — better | +20.0 [+20.0, +20.0] — better |" in text
+    assert "| CMB − DBL | 16 | -0.100 [-0.265, +0.065] — inconclusive |" in text
     assert "Across the 6 models alone" in text and "ρ = +1.00 with offset and -1.00 with autonomy" in text
     assert "| aps | -50.0 | 0.50 | -50.0 | 0.50 |" in text  # transfer table: racetrack, lane_keeping
     assert "On `racetrack` 1 of the 6 GEFU-style models keeps more autonomy than not steering at all (-200 %): APS." in text

@@ -93,6 +93,14 @@ def test_bootstrap_interval_is_deterministic_and_close_to_the_t_interval():
     assert (d1.boot_low, d1.boot_high) == pytest.approx((d1.ci_low, d1.ci_high), abs=0.1)
 
 
+def test_a_shift_equal_up_to_rounding_is_exact_and_every_interval_finite():
+    a = np.array([0.1, 0.2, 0.3, 0.7]) + 0.0
+    d = paired_differences(a - 0.2, a)  # −0.2 in every pair, to within float rounding
+    assert d.sd == 0.0 and d.ci_low == d.ci_high == d.boot_low == d.boot_high == d.mean == pytest.approx(-0.2)
+    few = paired_differences([1.0, 1.0, 1.0, 2.0], [0.0, 0.0, 0.0, 0.0])  # three equal differences and one other
+    assert all(math.isfinite(x) for x in (few.boot_low, few.boot_high)) and few.boot_low <= few.mean <= few.boot_high
+
+
 def test_non_finite_pairs_are_left_out_and_tiny_samples_give_no_interval():
     d = paired_differences([1.0, np.nan, 3.0, 4.0], [0.0, 1.0, np.inf, 3.5])
     assert d.n == 2 and d.mean == pytest.approx(0.75)

@@ -39,7 +39,12 @@ from gefu_sim.evaluation.verdicts import (
 DEFAULT_METRICS = ("mean_abs_offset_m", "autonomy_pct")
 FUSION = ("cmb", "dbl")
 MODELS = ("aps", "dvs", "cmb", "dbl")
-WHERE = {"day": "by day", "dusk": "at dusk", "night": "at night", "tunnel": "in the tunnel", "glare": "in glare",
+# The condition of a claim pooled over all the study's conditions: episodes still pair by
+# (condition, seed), so the condition-to-condition spread both policies share cancels.
+POOLED = "all"
+POOLED_PAIRS = (("cmb", "aps"), ("dbl", "aps"), ("cmb", "dvs"), ("dbl", "dvs"), ("cmb", "dbl"))
+WHERE = {POOLED: "over all conditions",
+         "day": "by day", "dusk": "at dusk", "night": "at night", "tunnel": "in the tunnel", "glare": "in glare",
          "fog": "in fog", "stop_and_go": "in stop-and-go traffic", "fast": "at high speed",
          "racetrack": "on the racetrack", "lane_keeping": "on the lane-keeping track"}
 
@@ -68,9 +73,10 @@ def _spec(a: str, b: str, condition: str, metric: str, claim: str, expected: tup
 
 def default_claim_specs(conditions: Sequence[str], metrics: Sequence[str] = DEFAULT_METRICS) -> tuple[ClaimSpec, ...]:
     """The paper's claims, closed loop — fusion beats APS in bad light and DVS in static scenes,
-    CMB is at least as good as DBL everywhere — plus the table's floor and ceiling in every
-    condition: the expert beats zero steering (else the condition cannot rank anything) and no
-    model beats the privileged expert (else something leaks or the expert is weak)."""
+    CMB is at least as good as DBL everywhere — per condition and pooled over them (POOLED),
+    plus the table's floor and ceiling in every condition: the expert beats zero steering (else
+    the condition cannot rank anything) and no model beats the privileged expert (else
+    something leaks or the expert is weak)."""
     specs = []
     for m in metrics:
         for c in ("night", "glare", "tunnel"):
@@ -82,6 +88,10 @@ def default_claim_specs(conditions: Sequence[str], metrics: Sequence[str] = DEFA
             specs += [_spec(p, "expert", c, m, f"{p} drives no better than the expert {where(c)}", ("worse", "equivalent"))
                       for p in MODELS]
             specs.append(_spec("expert", "straight", c, m, f"the expert beats zero steering {where(c)}", ("better",)))
+        for a, b in POOLED_PAIRS:
+            claim, expected = ((f"cmb drives at least as well as dbl {where(POOLED)}", ("better", "equivalent"))
+                               if (a, b) == ("cmb", "dbl") else (f"fusion ({a}) beats {b} {where(POOLED)}", ("better",)))
+            specs.append(_spec(a, b, POOLED, m, claim, expected))
     return tuple(specs)
 
 
@@ -176,8 +186,9 @@ def build_claims(rows_by_policy: Mapping[str, Iterable[Mapping]], specs: Sequenc
     rows_by_policy = {p: _rows(r) for p, r in rows_by_policy.items()}
     conditions = list(conditions) if conditions is not None else _conditions(rows_by_policy)
     specs = default_claim_specs(conditions) if specs is None else specs
-    in_condition = {(p, c): [r for r in rows if r[CONDITION_FIELD] == c] for p, rows in rows_by_policy.items()
-                    for c in {s.condition for s in specs}}
+    in_condition = {(p, c): [r for r in rows if (r[CONDITION_FIELD] in conditions if c == POOLED
+                                                 else r[CONDITION_FIELD] == c)]
+                    for p, rows in rows_by_policy.items() for c in {s.condition for s in specs}}
     claims, skipped = [], []
     for spec in specs:
         entry = claim_entry(spec, in_condition.get((spec.policy_a, spec.condition), []),

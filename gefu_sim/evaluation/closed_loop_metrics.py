@@ -82,11 +82,3 @@ def aggregate(episodes: list[dict[str, float]]) -> dict[str, dict[str, float]]:
         if flag in out:
             out[rate] = out[flag]
     return out
-
-
-def paired_difference(rows_a: list[dict], rows_b: list[dict], key: str) -> dict[str, float]:
-    """Mean of a − b over the episodes both policies drove on the same road (same scenario and
-    seed), with its 95 % t-interval. Pairing removes the road-to-road and condition-to-condition
-    spread that both policies share, so pooled conditions can tell apart what one cannot."""
-    b = {(r["scenario"], r["seed"]): r[key] for r in rows_b}
-    return mean_interval([r[key] - b[(r["scenario"], r["seed"])] for r in rows_a if (r["scenario"], r["seed"]) in b])

@@ -106,12 +106,20 @@ def paired_differences(a, b, *, n_resamples: int = 9999, seed: int = 0) -> Paire
     if n < 2:
         return PairedDifference(mean, math.nan, math.nan, math.nan, math.nan, 1, math.nan)
     sd = float(d.std(ddof=1))
-    if sd == 0.0:  # every pair differs alike: no spread to resample, and scipy would warn of degenerate data
+    # Every pair differs alike (up to rounding of the inputs, e.g. 0.1 − 0.3 vs 0.2 − 0.4): no
+    # spread to resample, and BCa's acceleration would be 0/0.
+    if sd <= 1e-12 * max(1.0, abs(mean)):
         return PairedDifference(mean, mean, mean, mean, mean, n, 0.0)
     ci = stats.ttest_rel(a, b).confidence_interval(CONFIDENCE)
-    boot = stats.bootstrap((d,), np.mean, n_resamples=n_resamples, confidence_level=CONFIDENCE,
-                           vectorized=True, rng=np.random.default_rng(seed)).confidence_interval
+    boot = _bootstrap_interval(d, n_resamples, seed, "BCa")
+    if not (math.isfinite(boot.low) and math.isfinite(boot.high)):  # BCa degenerates on a few distinct values
+        boot = _bootstrap_interval(d, n_resamples, seed, "percentile")
     return PairedDifference(mean, float(ci.low), float(ci.high), float(boot.low), float(boot.high), n, sd)
+
+
+def _bootstrap_interval(d: np.ndarray, n_resamples: int, seed: int, method: str):
+    return stats.bootstrap((d,), np.mean, n_resamples=n_resamples, confidence_level=CONFIDENCE, method=method,
+                           vectorized=True, rng=np.random.default_rng(seed)).confidence_interval
 
 
 def min_detectable_difference(sd: float, n: int, *, power: float = POWER, confidence: float = CONFIDENCE) -> float:
