@@ -1,9 +1,10 @@
 """Where gefu-sim finds its spec files and where it writes its outputs.
 
 Specs (scenario files `envs/*.toml`, policy specs `policies/*.toml`, study definitions
-`studies/*.toml`) ship inside the package: the repository's top-level `envs/`, `policies/` and
-`studies/` are installed as `gefu_sim.specs_envs`, `gefu_sim.specs_policies` and
-`gefu_sim.specs_studies` (pyproject.toml maps them), and read through importlib.resources,
+`studies/*.toml`, sweep definitions `sweeps/*.toml`) ship inside the package: the repository's
+top-level `envs/`, `policies/`, `studies/` and `sweeps/` are installed as `gefu_sim.specs_envs`,
+`gefu_sim.specs_policies`, `gefu_sim.specs_studies` and `gefu_sim.specs_sweeps` (pyproject.toml
+maps them), and read through importlib.resources,
 so a plain `pip install .` works from any folder. A folder of the same name in the current
 directory (the workspace) takes precedence, file by file; a `.toml` path given on the command
 line is used as it is.
@@ -18,7 +19,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-SPEC_KINDS = {"envs": "gefu_sim.specs_envs", "policies": "gefu_sim.specs_policies", "studies": "gefu_sim.specs_studies"}
+SPEC_KINDS = {"envs": "gefu_sim.specs_envs", "policies": "gefu_sim.specs_policies", "studies": "gefu_sim.specs_studies",
+              "sweeps": "gefu_sim.specs_sweeps"}
 
 
 def workspace() -> Path:
@@ -31,7 +33,7 @@ def _packaged(kind: str):
 
 
 def spec_names(kind: str) -> list[str]:
-    """Names of the specs of `kind` ("envs", "policies" or "studies"), user folder and packaged ones."""
+    """Names of the specs of `kind` ("envs", "policies", "studies" or "sweeps"), user folder and packaged ones."""
     names = {p.name[:-5] for p in _packaged(kind).iterdir() if p.name.endswith(".toml")}
     user = workspace() / kind
     if user.is_dir():

@@ -33,10 +33,12 @@ H, W = DVS_SHAPE
 
 
 def synthetic_recording(path, seconds=3.0, device_origin_us=5_000_000, seed=0, condition="test", frame_hz=20,
-                        events_per_packet=40):
-    """Events every 10 ms, frames at frame_hz, 128-sample signals; returns what was written."""
+                        events_per_packet=40, split=None):
+    """Events every 10 ms, frames at frame_hz, 128-sample signals; returns what was written.
+    split: "train"/"test" marks a recording made for one split (gefu-sim collect --split)."""
     rng = np.random.default_rng(seed)
-    w = RawWriter(path, device_origin_us=device_origin_us, extra={"condition": condition})
+    extra = {"condition": condition, **({"split": split} if split else {})}
+    w = RawWriter(path, device_origin_us=device_origin_us, extra=extra)
     events, frames = [], []
     n_packets = int(seconds * 100)
     for k in range(n_packets):

@@ -116,8 +116,13 @@ def _raw_samples(rec: RawRecording, cfg: ProtocolConfig, crop_px: int):
 
 
 def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig = ProtocolConfig(),
-                crop_px: int = CROP, rotate180: bool = False, progress: bool = True) -> dict:
-    """Turn recordings (raw or export) into a training cache. Returns a summary dict."""
+                crop_px: int = CROP, rotate180: bool = False, progress: bool = True,
+                scaling: tuple[EventScaling, LabelScaling] | None = None) -> dict:
+    """Turn recordings (raw or export) into a training cache. Returns a summary dict.
+
+    scaling: the (event, label) scaling to store instead of fitting them on the training
+    samples — for a test-only cache (a sweep's recordings), which has none to fit on and is
+    scored by models that bring their own."""
     paths = expand_sources(sources)
     kinds = [_validate(p, rotate180) for p in paths]  # every source checked before any work
     out = Path(out)
@@ -139,7 +144,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
                                 train_labels, rng)
             if samples.n == 0:
                 raise DataError("the sources produced no samples (are the recordings shorter than one window?)")
-            if not train_labels:
+            if scaling is None and not np.concatenate(train_labels or [np.zeros(0)]).size:
                 raise DataError("no training samples: recordings shorter than the split's train_s, or all dropped "
                                 "by balancing or the training speed threshold")
             h5.attrs["gefu_format"] = "cache"
@@ -147,8 +152,9 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
             h5.attrs["crop"] = crop_px
             h5.attrs["sources"] = json.dumps([str(p) for p in paths])
             h5.attrs["conditions"] = json.dumps(conditions)
-            h5.attrs["event_scaling"] = json.dumps(stats.finish().to_dict())
-            h5.attrs["label_scaling"] = json.dumps(LabelScaling.fit(np.concatenate(train_labels)).to_dict())
+            events_scaling, labels_scaling = scaling or (stats.finish(), LabelScaling.fit(np.concatenate(train_labels)))
+            h5.attrs["event_scaling"] = json.dumps(events_scaling.to_dict())
+            h5.attrs["label_scaling"] = json.dumps(labels_scaling.to_dict())
             h5.attrs["fingerprint"] = fingerprint(paths, cfg, crop_px)
             split = h5["split"][:]
             summary = {"out": str(out), "samples": int(samples.n), "events": int(n_events),
