@@ -1,9 +1,9 @@
 """results/README.md: the study written up as a short paper, every sentence built from the
 stage outputs (open-loop metrics.csv/table_ii.md, closed-loop json, compare.md, timings).
 
-Section order: summary → setup → open loop → closed loop → transfer to highway-env's tracks →
-the paper's questions → differences from the paper → reproduction (command, commit, machine,
-compute time) → index.
+Section order: summary → setup → sensors → open loop → labels → closed loop → transfer to
+highway-env's tracks → the paper's questions → claims → sweeps (RQ2) → differences from the
+paper → reproduction (command, commit, machine, compute time) → index.
 """
 
 from __future__ import annotations
@@ -360,9 +360,63 @@ def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], s
             "Results produced by commit " + ", ".join(f"`{c}`" for c in commits) + f"; report written by `{git_commit()}`  ",
             f"Machine: {machine}  ",
             f"Compute time of the study: {total / 60:.0f} min — data {group('data'):.0f}, training {group('train'):.0f}, "
-            f"open loop {group('open loop'):.0f}, closed loop {group('closed loop'):.0f} (each stage timed when it ran; "
+            f"open loop {group('open loop'):.0f}, closed loop {group('closed loop'):.0f}, sweeps {group('sweep'):.0f} (each "
+            "stage timed when it ran; "
             f"per stage in `timings.json`). This invocation: {seconds_taken / 60:.1f} min.", "",
             "Each stage is cached by a fingerprint of its inputs, so rerunning the command redoes only what changed.", ""]
+
+
+def _values_text(values: list[float]) -> str:
+    return ", ".join(f"{v:g}" for v in values)
+
+
+def _sweep_lines(summary: dict) -> list[str]:
+    """One sweep's answer: who breaks first, and where fusion beats both single sensors."""
+    name, param, values = summary["sweep"], summary["param"], summary["values"]
+    brk = summary["breaking"]
+    order = {v: k for k, v in enumerate(values)}
+    broken = sorted(((p, pt) for p, pt in brk["points"].items() if pt and p != "straight"),
+                    key=lambda item: order[item[1]["value"]])
+    intact = [p for p, pt in brk["points"].items() if not pt and p != "straight"]
+    plots = " · ".join(f"[{Path(f).stem}](sweeps/{name}/{f})" for f in summary["plots"])
+    lines = [f"**{name}** — {summary['description']}: `{param}` over {_values_text(values)} "
+             f"({summary['episodes']} episodes × {summary['seconds']:g} s per value and policy, seeds from "
+             f"{summary['seed']}; plots: {plots}; table: [`sweeps/{name}/table.md`](sweeps/{name}/table.md)).", ""]
+    if broken:
+        first, point = broken[0]
+        rest = "; ".join(f"{p.upper()} at {pt['value']:g}" for p, pt in broken[1:])
+        lines.append(f"- Breaks first ({brk['metric']} {brk['margin']:g} below the expert's interval): {first.upper()}, at "
+                     f"`{param}` = {point['value']:g}" + (f"; then {rest}" if rest else "")
+                     + (f". Did not break in the range: {', '.join(p.upper() for p in intact)}." if intact else "."))
+    else:
+        lines.append(f"- No model broke in the range ({brk['metric']} never {brk['margin']:g} below the expert's interval).")
+    floor = brk["points"].get("straight")
+    lines.append("- Zero steering (the floor) " + (f"falls below the expert from {floor['value']:g} on."
+                                                   if floor else "never falls below the expert here: these episodes "
+                                                   "cannot separate driving from not steering."))
+    for fusion, by_metric in summary["fusion_better_than_both"].items():
+        parts = [f"{metric_rule(m).label} at {_values_text(v)}" for m, v in by_metric.items() if v]
+        lines.append(f"- {fusion.upper()} better than both APS and DVS (paired, 95 % intervals excluding 0): "
+                     + ("; ".join(parts) if parts else "at no value") + ".")
+    return lines + [""]
+
+
+def _sweeps(summaries: list[dict] | None) -> list[str]:
+    """RQ2 from the dose-response curves (results/sweeps/*/summary.json)."""
+    if not summaries:
+        return []
+    wins = sum(bool(v) for s in summaries for by in s["fusion_better_than_both"].values() for v in by.values())
+    lines = ["## When does fusion beat a single sensor? (RQ2, from the sweeps)", "",
+             "Each sweep varies one stressor of a base condition, and every policy drives the same seeds at every value "
+             "(`gefu-sim sweep`, gefu_sim/sweep/). A model *breaks* at the first value where its interval of the "
+             "breaking metric lies wholly below the expert's by more than the margin; fusion is *better than both* "
+             "single sensors where its paired differences to APS and to DVS both exclude 0 in its favour. "
+             f"Over the {len(summaries)} sweeps, fusion is better than both single sensors on "
+             f"{wins} (sweep, model, metric) combinations" + (" — the honest answer here is that, at this size, it "
+                                                               "never is." if not wins else "."), ""]
+    for summary in summaries:
+        lines += _sweep_lines(summary)
+    return lines
 
 
 def _labels(rows: list[dict] | None) -> list[str]:
@@ -417,7 +471,7 @@ def _claims(claims: dict | None) -> list[str]:
 def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
                  command: str, stage_seconds: dict[str, float], machine: str, results_dir: Path,
                  commits: list[str], claims: dict | None = None, sensors: list[dict] | None = None,
-                 labels: list[dict] | None = None) -> Path:
+                 labels: list[dict] | None = None, sweeps: list[dict] | None = None) -> Path:
     """Write results_dir/README.md. open_dir holds metrics.csv and table_ii.md, results_dir/
     closed_loop/compare.md the comparison; results maps policy → its closed-loop json."""
     ol, cache = _open_loop_rows(open_dir), Cache(cache_path)
@@ -436,6 +490,7 @@ def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: 
     lines += _tracks(study, results, results_dir)
     lines += _questions(study, ol, results, claims, rho_off, rho_aut, len(xs))
     lines += _claims(claims)
+    lines += _sweeps(sweeps)
     lines += _differences(study, ol, cache)
     lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits)
     lines += ["## Index", "",
@@ -444,6 +499,7 @@ def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: 
               "- Closed loop: `closed_loop/<policy>.{csv,json,md}`, `compare.md`, `compare.png`, `compare_tracks.{md,png}`; "
               "SB3 training curves "
               "`closed_loop/sb3_ppo_*_curve.{csv,png}`; rollout videos `closed_loop/videos/<policy>_<scenario>.mp4`",
+              "- Sweeps: `sweeps/<name>/` (table.md, table.csv, summary.json, one PNG per metric)",
               "- Compute time per stage: `timings.json`; benchmarks: `bench/*.json`", ""]
     path = results_dir / "README.md"
     atomic_write_text(path, "\n".join(lines))

@@ -230,6 +230,24 @@ def claims_stage(study: StudyConfig, closed: dict[str, dict]) -> dict:
     return claims
 
 
+def sweep_stage(study: StudyConfig, clock: StageClock, backend: str = "local") -> list[dict]:
+    """The study's named sweeps (gefu_sim/sweep/) with its checkpoints; each resumes from its
+    store, so a finished sweep costs only the reading of its tables."""
+    from gefu_sim.study import study_sweep
+    from gefu_sim.sweep.run import run_sweep
+
+    summaries = []
+    for name in study.sweeps:
+        cfg = study_sweep(study, name)
+        _log(f"sweep {name}: {cfg.param} over {len(cfg.values)} values, {cfg.closed_loop.episodes} episodes each")
+        t0 = time.perf_counter()
+        summary = run_sweep(cfg, results_dir() / "sweeps", backend=backend, build=False)
+        if summary["episodes_run"]:  # a rerun that only rewrote the tables keeps the first run's time
+            clock.record(f"sweep {name}", time.perf_counter() - t0)
+        summaries.append(summary)
+    return summaries
+
+
 def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim reproduce --study quick",
               backend: str = "local") -> Path:
     from gefu_sim.evaluation.compare import compare
@@ -251,12 +269,13 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
     closed = closed_loop_stage(study, clock, backend)
     claims = claims_stage(study, closed)
     sensors = sensor_stage(study, clock)
+    sweeps = sweep_stage(study, clock, backend)
     names = list(study.policies)
     compare(names, results / "closed_loop", study.conditions)  # separate figures: the tracks' autonomy
     if study.tracks:
         compare(names, results / "closed_loop", study.tracks, stem="compare_tracks")  # scale is another
     path = write_report(study, cache_path, open_dir, closed, time.perf_counter() - t0, command, clock.stages,
                         machine_line(), results, stage_commits(study, clock), claims=claims, sensors=sensors,
-                        labels=labels)
+                        labels=labels, sweeps=sweeps)
     _log(f"wrote {path}")
     return path

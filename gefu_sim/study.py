@@ -9,6 +9,8 @@ report and the CLI defaults read — one file instead of constants spread over m
     training_seeds  each model is trained once per seed (study v2: ≥ 3)
     single_seed_models  models trained with the first seed only (comparison rows outside the
                     claims, where a CPU budget cannot afford every seed)
+    sweeps          named sweeps (sweeps/*.toml) run with the study's checkpoints (seed 0)
+    sweep_episodes  episodes per sweep value and policy; 0 keeps each sweep file's own
     [data]          train_minutes / test_minutes per condition
     [closed_loop]   episodes (per condition and training seed), seconds, seed (first episode)
 """
@@ -61,6 +63,8 @@ class StudyConfig:
     baselines: tuple[str, ...]
     training_seeds: tuple[int, ...] = (0,)
     single_seed_models: tuple[str, ...] = ()
+    sweeps: tuple[str, ...] = ()
+    sweep_episodes: int = 0
     data: DataPlan = dataclasses.field(default_factory=DataPlan)
     closed_loop: ClosedLoopPlan = dataclasses.field(default_factory=ClosedLoopPlan)
     source: str = ""
@@ -74,7 +78,9 @@ class StudyConfig:
         seeds = self.training_seeds
         require(len(seeds) > 0 and all(isinstance(s, int) and s >= 0 for s in seeds) and len(set(seeds)) == len(seeds),
                 "training_seeds", list(seeds), "distinct integers >= 0")
-        for key in ("conditions", "tracks", "models", "baselines", "single_seed_models"):
+        require(isinstance(self.sweep_episodes, int) and 0 <= self.sweep_episodes <= 10_000, "sweep_episodes",
+                self.sweep_episodes, "an integer in [0, 10000] (0: each sweep file's own)")
+        for key in ("conditions", "tracks", "models", "baselines", "single_seed_models", "sweeps"):
             names = getattr(self, key)
             require(len(set(names)) == len(names), key, list(names), "a list without repeats")
         require(set(self.single_seed_models) <= set(self.models), "single_seed_models", list(self.single_seed_models),
@@ -112,7 +118,7 @@ def load_study(name_or_path: str | Path) -> StudyConfig:
         raise ConfigError(f"unknown study {text!r}; choose one of {', '.join(study_names())} or pass a .toml path")
     shown = shown_path(path)
     table = dict(load_toml(path))
-    for key in ("conditions", "tracks", "models", "baselines", "training_seeds", "single_seed_models"):
+    for key in ("conditions", "tracks", "models", "baselines", "training_seeds", "single_seed_models", "sweeps"):
         if key in table:
             if not isinstance(table[key], list):
                 raise ConfigError(f"{shown}: {key} must be a list, got {table[key]!r}")
@@ -131,7 +137,25 @@ def load_study(name_or_path: str | Path) -> StudyConfig:
             load_policy_spec(policy)
         except ConfigError as exc:
             raise ConfigError(f"{shown}: {exc}") from None
+    for sweep in study.sweeps:
+        try:
+            study_sweep(study, sweep)
+        except ConfigError as exc:
+            raise ConfigError(f"{shown}: {exc}") from None
     return study
+
+
+def study_sweep(study: StudyConfig, name: str):
+    """A named sweep as the study runs it: the study's profile, its models among the sweep's
+    policies, and the study's sweep_episodes where set."""
+    from gefu_sim.sweep.config import load_sweep
+
+    sweep = load_sweep(name)
+    plan = sweep.closed_loop
+    episodes = study.sweep_episodes or plan.episodes
+    policies = tuple(p for p in sweep.policies if p in study.models) or sweep.policies
+    return dataclasses.replace(sweep, profile=study.profile, policies=policies,
+                               closed_loop=dataclasses.replace(plan, episodes=episodes))
 
 
 def profile_study(profile: str) -> StudyConfig:

@@ -177,3 +177,23 @@ def test_the_label_table_goes_into_the_report(study):
     path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
                         "test machine", root, ["abc123"], labels=rows)
     assert "| night | 640 | 12.3 | 11.0 | 5.5 | 0.80 |" in path.read_text()
+
+
+def test_the_sweeps_section_answers_rq2_from_the_summaries(study):
+    cache, open_dir, results, clock, root = study
+    summary = {"sweep": "illuminance", "description": "light falls", "param": "lighting.ambient",
+               "values": [1.0, 0.01, 1e-4], "episodes": 3, "seconds": 10.0, "seed": 100,
+               "plots": ["autonomy_pct.png"],
+               "breaking": {"metric": "autonomy_pct", "margin": 10.0,
+                            "points": {"aps": {"value": 1e-4, "x": 1e-4}, "dvs": {"value": 0.01, "x": 0.01}, "cmb": None,
+                                       "straight": {"value": 1.0, "x": 1.0}}},
+               "fusion_better_than_both": {"cmb": {"mean_abs_offset_m": [1e-4], "autonomy_pct": []}}}
+    path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
+                        "test machine", root, ["abc123"], sweeps=[summary])
+    text = path.read_text()
+    assert "## When does fusion beat a single sensor? (RQ2, from the sweeps)" in text
+    # ordered along the sweep: DVS breaks at the second value, before APS at the third
+    assert "Breaks first (autonomy_pct 10 below the expert's interval): DVS, at `lighting.ambient` = 0.01; then APS at " \
+           "0.0001. Did not break in the range: CMB." in text
+    assert "- CMB better than both APS and DVS (paired, 95 % intervals excluding 0): mean |offset| at 0.0001." in text
+    assert "fusion is better than both single sensors on 1 (sweep, model, metric) combinations." in text

@@ -89,3 +89,15 @@ def test_closed_loop_rows_carry_the_training_seed_and_the_study_pools_them():
               "expert": {"per_episode": [{"scenario": "day", "seed": 100}]}}
     rows = study_rows(study, closed)
     assert sorted(r["training_seed"] for r in rows["dbl"]) == [0, 1] and len(rows["expert"]) == 1
+
+
+def test_a_study_runs_its_sweeps_with_its_profile_and_episodes():
+    from gefu_sim.study import study_sweep
+    from gefu_sim.sweep.config import load_sweep
+
+    quick, full = load_study("quick"), load_study("full")
+    assert {"illuminance", "sun_elevation", "speed", "standstill", "dvs_noise"} <= set(quick.sweeps)
+    q, f = study_sweep(quick, "speed"), study_sweep(full, "speed")
+    assert q.profile == "quick" and q.closed_loop == load_sweep("speed").closed_loop  # the file's own size
+    assert f.profile == "paper" and f.closed_loop.episodes == full.sweep_episodes == 20
+    assert set(q.policies) <= set(quick.models)

@@ -132,4 +132,5 @@ def run_sweep(cfg: SweepConfig, results_root: Path | None = None, n_envs: int = 
     if shard != (1, 1):  # a shard writes its episodes only; the merged store makes the tables
         return {"sweep": cfg.name, "shard": list(shard), "episodes_run": sum(r["episodes_run"] for r in closed.values())}
     open_dir = open_loop(cfg, data_dir, out / "open_loop", progress)
-    return write_results(cfg, closed, open_dir, out, data_dir / "cache.h5" if open_dir is not None else None)
+    summary = write_results(cfg, closed, open_dir, out, data_dir / "cache.h5" if open_dir is not None else None)
+    return {**summary, "episodes_run": sum(r["episodes_run"] for r in closed.values())}  # this call's, not in the file
