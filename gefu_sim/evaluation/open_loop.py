@@ -19,6 +19,7 @@ from gefu_sim.atomic import atomic_open, atomic_write_text
 from gefu_sim.data.cache import Cache, build_cache, expand_sources, fingerprint
 from gefu_sim.data.protocol import TEST, ProtocolConfig
 from gefu_sim.data.reader import detect_format, open_h5
+from gefu_sim.data.sequences import cache_segments, sequence_rows
 from gefu_sim.errors import UserError
 from gefu_sim.evaluation.metrics import bootstrap
 from gefu_sim.policies.base import seed_name
@@ -63,12 +64,23 @@ def resolve_data(data: str | Path, window_ms: float, cache_dir: Path = Path("dat
 
 
 def predict_split(model: GefuModel, cache: Cache, split: int = TEST, batch: int = 64, progress: bool = True):
+    """(indices, predictions in degrees, gate values or None) over a split; a K-frame model reads
+    each sample's K windows (gefu_sim/data/sequences.py), a gated model reports its gate."""
     idx = cache.indices(split)
-    preds = []
+    segments = cache_segments(cache) if model.frames > 1 else None
+
+    def item(i: int) -> np.ndarray:
+        if segments is None:
+            return model.inputs(*cache.sample(i))
+        return np.concatenate([model.inputs(*cache.sample(int(r))) for r in sequence_rows(segments, i, model.frames)])
+
+    preds, gates = [], []
     for a in tqdm(range(0, len(idx), batch), desc="predict", unit="batch", disable=not progress, leave=False):
-        x = np.stack([model.inputs(*cache.sample(int(i))) for i in idx[a : a + batch]])
-        preds.append(model.predict_deg(x))
-    return idx, np.concatenate(preds) if preds else np.zeros(0)
+        preds.append(model.predict_deg(np.stack([item(int(i)) for i in idx[a : a + batch]])))
+        if model.last_gate is not None:
+            gates.append(model.last_gate)
+    gate = np.concatenate(gates) if gates else None
+    return idx, np.concatenate(preds) if preds else np.zeros(0), gate
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
@@ -105,11 +117,15 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
         if model.window_ms != cache.protocol.window_ms:
             raise UserError(f"policy {name} was trained with {model.window_ms} ms windows but {cache_path} has "
                             f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
-        idx, pred = predict_split(model, cache, progress=progress)
+        idx, pred, gate = predict_split(model, cache, progress=progress)
         y = cache.steering_deg[idx]
-        _write_csv(out / f"predictions_{name}.csv", ["index", "t_s", "recording", "condition", "steering_deg", "predicted_deg"],
+        # late fusion's gate per sample: the weight on the grayscale branch (1 − it on the events)
+        gate_cells = [[] for _ in idx] if gate is None else [[f"{g:.4f}"] for g in gate]
+        _write_csv(out / f"predictions_{name}.csv",
+                   ["index", "t_s", "recording", "condition", "steering_deg", "predicted_deg",
+                    *([] if gate is None else ["gate_aps"])],
                    [[int(i), f"{cache.t_s[i]:.3f}", int(cache.recording[i]), cache.conditions[cache.condition[i]],
-                     f"{y[k]:.4f}", f"{pred[k]:.4f}"] for k, i in enumerate(idx)])
+                     f"{y[k]:.4f}", f"{pred[k]:.4f}", *gate_cells[k]] for k, i in enumerate(idx)])
         groups = {"all": np.ones(len(idx), bool)}
         groups.update({c: cache.condition[idx] == j for j, c in enumerate(cache.conditions)})
         results[name] = {g: {**bootstrap(y[m], pred[m], n_boot=n_boot), "n": int(m.sum())}

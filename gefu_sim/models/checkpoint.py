@@ -73,7 +73,9 @@ def load_checkpoint(path: str | Path, strategy: str | None = None, backbone: str
         if expected is not None and meta.get(key) != expected:
             raise CheckpointError(f"{path}: checkpoint {key} is {meta.get(key)!r} but {expected!r} was asked for; "
                                   f"retrain with `gefu-sim train` or point the policy spec at the right file")
-    model = build_model(meta["architecture"], meta["backbone"])
+    crop = meta.get("input", {}).get("crop_height", 200)
+    model = build_model(meta["architecture"], meta["backbone"], input_size=meta.get("input", {}).get("size") or crop,
+                        frames=int(meta.get("frames", 1)))
     try:
         model.load_state_dict(load_tensors(path))
     except RuntimeError as exc:

@@ -42,6 +42,13 @@ PROFILES = {
 }
 
 
+# The backbone of policies whose spec says backbone = "transformer", per profile: torchvision's
+# Swin-T for the paper profile, a small ViT that trains on 2 CPU cores for the quick one. (Kept
+# outside TrainProfile so that checkpoints' recorded profiles, which the study compares, stay as
+# they were.)
+TRANSFORMER = {"paper": "swin_t", "quick": "vit_tiny"}
+
+
 def get_profile(name: str, **overrides) -> TrainProfile:
     if name not in PROFILES:
         raise ConfigError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")

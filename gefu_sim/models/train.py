@@ -38,6 +38,7 @@ from gefu_sim.data.cache import Cache
 from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.data.protocol import TRAIN, AugmentConfig
 from gefu_sim.data.torch_dataset import CacheDataset
+from gefu_sim.models.backbones import input_size_for
 from gefu_sim.models.checkpoint import load_tensors, read_meta, save_checkpoint, save_tensors
 from gefu_sim.models.networks import architecture_for, build_model, count_parameters
 from gefu_sim.models.profiles import TrainProfile
@@ -71,9 +72,12 @@ def validation_mask(cache: Cache, idx: np.ndarray) -> np.ndarray:
     return val
 
 
-def input_spec(strategy: str, cache: Cache, profile: TrainProfile) -> InputSpec:
-    size = profile.input_size if profile.input_size and profile.input_size != cache.crop else None
-    return InputSpec(strategy=strategy, crop_height=cache.crop, crop_width=cache.crop, size=size)
+def input_spec(strategy: str, cache: Cache, profile: TrainProfile, backbone: str = "resnet18") -> InputSpec:
+    """The crop and resize a model trains on: the profile's size, or the size a backbone fixes
+    (ViT-B/16: 224)."""
+    wanted = profile.input_size or cache.crop
+    size = input_size_for(backbone, wanted) if backbone != "none" else wanted
+    return InputSpec(strategy=strategy, crop_height=cache.crop, crop_width=cache.crop, size=None if size == cache.crop else size)
 
 
 class _Distributed:
@@ -202,8 +206,10 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
     try:
         cache = Cache(cache_path)
         arch = architecture_for(spec.strategy, spec.model)
-        backbone = profile.backbone if arch != "pilotnet" else "none"
-        spec_in = input_spec(spec.strategy, cache, profile)
+        backbone = spec.backbone_for(profile)
+        spec_in = input_spec(spec.strategy, cache, profile, backbone)
+        frames = spec.sequence_frames
+        size = spec_in.size or cache.crop
         train_all = cache.indices(TRAIN)
         val_mask = validation_mask(cache, train_all)
         train_idx, val_idx = train_all[~val_mask], train_all[val_mask]
@@ -212,7 +218,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
             raise ValueError(f"batch size {batch} is not divisible by the {ddp.world} processes")
 
         torch.manual_seed(seed)
-        model = build_model(arch, backbone, imagenet_weights).to(dev).to(memory_format=torch.channels_last)
+        model = build_model(arch, backbone, imagenet_weights, input_size=size, frames=frames)
+        model = model.to(dev).to(memory_format=torch.channels_last)
         if ddp.active and dev.type == "cuda":
             model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
         # fused: one kernel over all parameters; the per-tensor loop (the CPU default) took 14 % of a quick
@@ -223,6 +230,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         config = {"policy": spec.name, "strategy": spec.strategy, "model": spec.model, "architecture": arch,
                   "backbone": backbone, "profile": profile.to_dict(), "seed": seed, "world_size": ddp.world,
                   "bf16": bf16, "data_fingerprint": cache.fingerprint}
+        if frames > 1:  # only where it matters: older checkpoints' configs (and resume files) stay valid
+            config["frames"] = frames
         start_epoch, best, bad_epochs = 0, math.inf, 0
         if resume and resume_path.exists():
             rmeta = read_meta(resume_path)
@@ -244,8 +253,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         net = torch.nn.parallel.DistributedDataParallel(model) if ddp.active else model
 
         augment_cfg = AugmentConfig() if profile.augment else None
-        train_ds = CacheDataset(cache, train_idx, spec_in, augment_cfg, seed=seed)
-        val_ds = CacheDataset(cache, val_idx[ddp.rank::ddp.world], spec_in)  # ranks split validation
+        train_ds = CacheDataset(cache, train_idx, spec_in, augment_cfg, seed=seed, frames=frames)
+        val_ds = CacheDataset(cache, val_idx[ddp.rank::ddp.world], spec_in, frames=frames)  # ranks split validation
         loader_args = {"num_workers": profile.num_workers, "persistent_workers": False}
         val_loader = DataLoader(val_ds, batch_size=64, **loader_args)
         tb = _tensorboard(log_path.parent / "tb" / checkpoint.stem) if ddp.rank == 0 else None

@@ -114,6 +114,20 @@ class GefuPolicy(Policy):
     def reset(self, control: EnvControl, n_envs: int) -> None:
         super().reset(control, n_envs)
         self._history: deque = deque(maxlen=self.steps_per_window(control))
+        # Xu et al.'s FCN-LSTM reads the last K inputs: its recurrent state, one per env
+        self._frames = [deque(maxlen=self.model.frames) for _ in range(n_envs)]
+
+    def clear(self, i: int) -> None:
+        """Forget env i's frame history (its episode restarted); the other envs keep theirs."""
+        self._frames[i].clear()
+
+    def _sequence(self, i: int, x: np.ndarray) -> np.ndarray:
+        """Env i's K latest inputs stacked along channels, oldest first; at an episode's start the
+        first frame stands in for the older ones, as in training (gefu_sim/data/sequences.py)."""
+        history = self._frames[i]
+        history.append(x)
+        older = [history[0]] * (history.maxlen - len(history))
+        return np.concatenate(older + list(history))
 
     def window_counts(self, dvs: np.ndarray) -> np.ndarray:
         """(N, 2, H, W) counts of this step → the counts of the model's window (uint16, summed)."""
@@ -123,6 +137,8 @@ class GefuPolicy(Policy):
     def act(self, obs, infos):
         counts = self.window_counts(obs["dvs"])
         x = np.stack([self.model.inputs(a, d) for a, d in zip(obs["aps"], counts)])
+        if self.model.frames > 1:
+            x = np.stack([self._sequence(i, xi) for i, xi in enumerate(x)])
         return self._commit(self.control.action_from_wheel_deg(self.model.predict_deg(x)))
 
 

@@ -28,6 +28,8 @@ class GefuModel:
         self._bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
         self._bf16_min_batch = 1 if self.meta["backbone"] == "resnet50" else 8
         self.window_ms = float(self.meta["window_ms"])
+        self.frames = int(self.meta.get("frames", 1))  # K inputs per prediction (Xu et al.'s FCN-LSTM), else 1
+        self.last_gate: np.ndarray | None = None  # late fusion: the gate of the last predict_deg, (B,)
 
     def inputs(self, aps_u8: np.ndarray, counts: np.ndarray) -> np.ndarray:
         """One input from a full (260×346) or cached (200×200) APS frame and its event counts."""
@@ -35,9 +37,12 @@ class GefuModel:
 
     @torch.no_grad()
     def predict_deg(self, inputs: np.ndarray) -> np.ndarray:
-        """(B, C, S, S) inputs → (B,) steering-wheel angles in degrees (ISO, + = left)."""
+        """(B, K·C, S, S) inputs (K frames oldest first; K = 1 but for Xu et al.'s model) → (B,)
+        steering-wheel angles in degrees (ISO, + = left)."""
         x = torch.from_numpy(np.ascontiguousarray(inputs)).to(self.device).contiguous(memory_format=torch.channels_last)
         bf16 = self._bf16 and len(x) >= self._bf16_min_batch
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
             y = self.model(x).float().cpu().numpy()[:, 0]
+        gate = getattr(self.model, "last_gate", None)
+        self.last_gate = None if gate is None else gate.float().cpu().numpy()
         return self.label_scaling.degrees(y)

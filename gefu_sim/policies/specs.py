@@ -7,9 +7,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gefu_sim.config import ConfigError, from_table, load_toml, require
+from gefu_sim.models.backbones import BACKBONES
 from gefu_sim.paths import find_spec, shown_path, spec_names, workspace
 
 TYPES = ("gefu", "expert", "straight", "sb3")
+MODELS = ("gefu", "mid", "late", "xu", "pilotnet")
 
 
 @dataclass(frozen=True)
@@ -17,8 +19,10 @@ class PolicySpec:
     name: str
     type: str
     description: str
-    model: str = "gefu"  # gefu (GEFU@1/@2 by strategy) | pilotnet
+    model: str = "gefu"  # gefu (GEFU@1/@2 by strategy) | mid | late (fusion depths, dbl) | xu (FCN-LSTM, aps) | pilotnet
     strategy: str = "cmb"  # aps | dvs | cmb | dbl | maqueda
+    backbone: str = "profile"  # the profile's CNN | transformer (the profile's: vit_tiny, swin_t) | a backbone name
+    frames: int = 4  # xu only: the K frames (policy steps, 50 ms apart) its LSTM reads
     profile: str = "quick"
     checkpoint: str = "checkpoints/{name}_{profile}.safetensors"  # relative to the current folder
     data: str = "sim"  # "sim": gefu-sim's own recordings (built on demand), or a cache path
@@ -28,11 +32,29 @@ class PolicySpec:
 
     def __post_init__(self) -> None:
         require(self.type in TYPES, "type", self.type, f"one of {', '.join(TYPES)}")
-        require(self.model in ("gefu", "pilotnet"), "model", self.model, "gefu or pilotnet")
+        require(self.model in MODELS, "model", self.model, f"one of {', '.join(MODELS)}")
+        require(self.backbone in ("profile", "transformer", *BACKBONES), "backbone", self.backbone,
+                f"profile, transformer or one of {', '.join(BACKBONES)}")
+        require(isinstance(self.frames, int) and 1 <= self.frames <= 32, "frames", self.frames, "an integer in [1, 32]")
         require(self.strategy in ("aps", "dvs", "cmb", "dbl", "maqueda"), "strategy", self.strategy,
                 "aps, dvs, cmb, dbl or maqueda")
         require(self.model != "pilotnet" or self.strategy == "aps", "strategy", self.strategy, "aps for PilotNet")
         require(self.obs in ("state", "aps", "dvs"), "obs", self.obs, "state, aps or dvs")
+
+    def backbone_for(self, profile) -> str:
+        """The backbone this policy trains with under a TrainProfile (PilotNet: none)."""
+        if self.model == "pilotnet":
+            return "none"
+        from gefu_sim.models.profiles import TRANSFORMER
+
+        if self.backbone == "transformer":
+            return TRANSFORMER.get(profile.name, "swin_t")
+        return profile.backbone if self.backbone == "profile" else self.backbone
+
+    @property
+    def sequence_frames(self) -> int:
+        """Frames per model input: K for Xu et al.'s FCN-LSTM, 1 for every other model."""
+        return self.frames if self.model == "xu" else 1
 
     @property
     def learned(self) -> bool:
