@@ -23,6 +23,7 @@ from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
 from gefu_sim.evaluation.verdicts import metric_rule
 from gefu_sim.models.checkpoint import git_commit
 from gefu_sim.models.profiles import get_profile
+from gefu_sim.policies.base import seed_name
 from gefu_sim.study import StudyConfig
 
 PAPER_BEST = "CMB"  # GEFU's Table II on DDD17: CMB, DVS, DBL, APS by RMSE
@@ -178,8 +179,25 @@ def _open_loop(study: StudyConfig, ol, cache: Cache, open_dir: Path) -> list[str
     for p in study.models:
         lines.append(f"| {p} | " + " | ".join(f"{float(ol[(p, c)]['rmse_deg']):.1f}" if (p, c) in ol else ""
                                                 for c in cache.conditions) + " |")
+    lines += _seed_spread(study, ol)
     return lines + ["", f"![Fig. 2: predictions along a test sequence](open_loop/{open_dir.name}/fig2_sequence.png)", "",
                     f"![Fig. 3: wrong-direction predictions](open_loop/{open_dir.name}/fig3_wrong_direction.png)", ""]
+
+
+def _seed_spread(study: StudyConfig, ol) -> list[str]:
+    """Each multi-seed model's whole-test-split RMSE per training seed: how much of a gap between
+    two models one retraining could open."""
+    rows = []
+    for p in study.models:
+        seeds = [k for k in study.seeds_of(p) if (seed_name(p, k), "all") in ol]
+        if len(seeds) > 1:
+            r = np.array([float(ol[(seed_name(p, k), "all")]["rmse_deg"]) for k in seeds])
+            rows.append(f"| {p} | {', '.join(str(k) for k in seeds)} | {', '.join(f'{v:.1f}' for v in r)} | "
+                        f"{r.mean():.1f} ± {r.std(ddof=1):.1f} |")
+    if not rows:
+        return []
+    return ["", "Across training seeds (whole test split; the tables above are seed 0's):", "",
+            "| model | training seeds | RMSE per seed (°) | mean ± sd (°) |", "|---|---|---|---|", *rows]
 
 
 # The rollout videos the report links: the only ones tracked in git (.gitignore lists the same

@@ -197,3 +197,14 @@ def test_the_sweeps_section_answers_rq2_from_the_summaries(study):
            "0.0001. Did not break in the range: CMB." in text
     assert "- CMB better than both APS and DVS (paired, 95 % intervals excluding 0): mean |offset| at 0.0001." in text
     assert "fusion is better than both single sensors on 1 (sweep, model, metric) combinations." in text
+
+
+def test_the_open_loop_section_shows_the_spread_over_training_seeds(study):
+    cache, open_dir, results, clock, root = study
+    with open(open_dir / "metrics.csv", "a", newline="") as fh:
+        w = csv.DictWriter(fh, ["policy", "condition", "rmse_deg", "eva"])
+        for k, r in ((1, 32.0), (2, 34.0)):
+            w.writerow({"policy": f"aps_seed{k}", "condition": "all", "rmse_deg": r, "eva": 0.5})
+    path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
+                        "test machine", root, ["abc123"])
+    assert "| aps | 0, 1, 2 | 30.0, 32.0, 34.0 | 32.0 ± 2.0 |" in path.read_text()
