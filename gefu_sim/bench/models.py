@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from gefu_sim.bench.common import median_seconds, print_table, write_results
-from gefu_sim.models.networks import build_model
+from gefu_sim.models.networks import build_model, count_parameters
 from gefu_sim.models.train import cpu_has_bf16_matmul
 
 CASES = [  # (model, architecture, backbone, input side, profile)
@@ -17,13 +17,19 @@ CASES = [  # (model, architecture, backbone, input side, profile)
     ("GEFU@1", "gefu1", "resnet18", 64, "quick"),
     ("GEFU@2", "gefu2", "resnet18", 64, "quick"),
     ("PilotNet", "pilotnet", "none", 64, "quick"),
+    # issue 17's models at the quick profile's size, beside GEFU@1 above
+    ("mid", "mid", "resnet18", 64, "quick"),
+    ("late", "late", "resnet18", 64, "quick"),
+    ("Xu FCN-LSTM (K = 4)", "xu", "resnet18", 64, "quick"),
+    ("GEFU@1", "gefu1", "vit_tiny", 64, "quick"),
 ]
+CHANNELS = {"gefu2": 6, "mid": 6, "late": 6, "xu": 12}  # 3 for the others
 
 
 def measure(arch: str, backbone: str, side: int, bf16: bool, repeats: int, device: torch.device) -> dict:
     torch.manual_seed(0)
-    model = build_model(arch, backbone).to(device)
-    channels = 6 if arch == "gefu2" else 3
+    model = build_model(arch, backbone, input_size=side).to(device)
+    channels = CHANNELS.get(arch, 3)
     fmt = torch.channels_last if bf16 else torch.contiguous_format
     model = model.to(memory_format=fmt)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -66,12 +72,13 @@ def run(out_dir: Path, repeats: int = 5) -> list[dict]:
         bf16 = measure(arch, backbone, side, True, repeats, device)
         for precision, r in (("fp32", fp32), ("bf16+channels_last", bf16)):
             rows.append({"model": name, "backbone": backbone, "input": side, "profile": profile, "precision": precision,
+                         "parameters": count_parameters(build_model(arch, backbone, input_size=side)),
                          **r, "train_speedup_vs_fp32": r["train_samples_per_s"] / fp32["train_samples_per_s"],
                          "b1_speedup_vs_fp32": fp32["latency_b1_ms"] / r["latency_b1_ms"]})
     extra = {"device": torch.cuda.get_device_name(0) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads",
              "amx_or_avx512_bf16": cpu_has_bf16_matmul(), "torch": torch.__version__,
              "targets": {"GEFU@1 resnet50 200 batch-1 latency_ms": 30, "bf16 train speedup": 1.5}}
     write_results("models", rows, out_dir, extra)
-    print_table(rows, ["model", "backbone", "input", "precision", "latency_b1_ms", "latency_b32_ms",
+    print_table(rows, ["model", "backbone", "input", "parameters", "precision", "latency_b1_ms", "latency_b32_ms",
                        "train_samples_per_s", "train_speedup_vs_fp32"])
     return rows
