@@ -16,7 +16,7 @@ from gefu_sim.data.cache import Cache, build_cache
 from gefu_sim.data.protocol import TEST, TRAIN, ProtocolConfig
 from gefu_sim.data.sequences import cache_segments, segment_ids, sequence_rows
 from gefu_sim.data.torch_dataset import CacheDataset
-from gefu_sim.models.backbones import VIT_TINY, resnet
+from gefu_sim.models.backbones import VIT_TINY, learning_rate, resnet
 from gefu_sim.models.networks import GEFULate, build_model, count_parameters
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import input_spec, train_policy
@@ -184,7 +184,7 @@ def test_each_new_model_overfits_a_tiny_cache_and_drives(tiny_cache, tmp_path, n
     torch.manual_seed(0)
     model = build_model({"mid": "mid", "late": "late", "xu": "xu", "cmb_vit": "gefu1"}[name], spec.backbone_for(profile),
                         input_size=32, frames=spec.sequence_frames)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=learning_rate(spec.backbone_for(profile), 1e-3))
     losses = []
     for _ in range(150):
         loss = torch.nn.functional.mse_loss(model(x), y)

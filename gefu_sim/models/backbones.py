@@ -24,6 +24,15 @@ BACKBONES = RESNETS + TRANSFORMERS
 # width and heads, half its depth (a few minutes per epoch on 2 cores at the quick profile's size).
 VIT_TINY = {"patch_size": 8, "num_layers": 6, "num_heads": 3, "hidden_dim": 192, "mlp_dim": 768}
 VIT_B_16_SIZE = 224  # torchvision's vit_b_16 position embedding is built for 224 × 224
+# Transformers train at 0.3× a profile's learning rate: at the quick profile's 1e-3, Adam drove
+# vit_tiny to the label mean on a 16-sample overfitting test (loss 0.378 → 0.377 in 150 steps),
+# while 3e-4 fitted it (0.41 → 6e-6), as ViT practice (lower rates than for ResNets) expects.
+LR_SCALE = {"vit_tiny": 0.3, "vit_b_16": 0.3, "swin_t": 0.3}
+
+
+def learning_rate(backbone: str, profile_lr: float) -> float:
+    """The learning rate a backbone trains at under a profile's rate."""
+    return profile_lr * LR_SCALE.get(backbone, 1.0)
 
 
 def load_imagenet_weights(model: nn.Module, path: str | Path) -> None:

@@ -38,7 +38,7 @@ from gefu_sim.data.cache import Cache
 from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.data.protocol import TRAIN, AugmentConfig
 from gefu_sim.data.torch_dataset import CacheDataset
-from gefu_sim.models.backbones import input_size_for
+from gefu_sim.models.backbones import input_size_for, learning_rate
 from gefu_sim.models.checkpoint import load_tensors, read_meta, save_checkpoint, save_tensors
 from gefu_sim.models.networks import architecture_for, build_model, count_parameters
 from gefu_sim.models.profiles import TrainProfile
@@ -224,7 +224,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
             model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
         # fused: one kernel over all parameters; the per-tensor loop (the CPU default) took 14 % of a quick
         # epoch (profiled: 0.68 s per step for DBL against ~0.1 s fused), for the same update
-        opt = torch.optim.Adam(model.parameters(), lr=profile.lr, weight_decay=profile.weight_decay, fused=True)
+        lr = learning_rate(backbone, profile.lr)
+        opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=profile.weight_decay, fused=True)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=profile.epochs)
         bf16 = use_bf16(profile, dev)
         config = {"policy": spec.name, "strategy": spec.strategy, "model": spec.model, "architecture": arch,
@@ -232,6 +233,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                   "bf16": bf16, "data_fingerprint": cache.fingerprint}
         if frames > 1:  # only where it matters: older checkpoints' configs (and resume files) stay valid
             config["frames"] = frames
+        if lr != profile.lr:
+            config["lr"] = lr
         start_epoch, best, bad_epochs = 0, math.inf, 0
         if resume and resume_path.exists():
             rmeta = read_meta(resume_path)
