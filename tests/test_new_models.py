@@ -186,7 +186,9 @@ def test_each_new_model_overfits_a_tiny_cache_and_drives(tiny_cache, tmp_path, n
                         input_size=32, frames=spec.sequence_frames)
     opt = torch.optim.Adam(model.parameters(), lr=learning_rate(spec.backbone_for(profile), 1e-3))
     losses = []
-    for _ in range(150):
+    # the synthetic samples differ little once resized to 32 px (sd across samples 0.017): the ViT
+    # needs ~200 steps to tell them apart, the ResNets fewer than 150
+    for _ in range(250 if name == "cmb_vit" else 150):
         loss = torch.nn.functional.mse_loss(model(x), y)
         opt.zero_grad()
         loss.backward()
