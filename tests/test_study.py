@@ -96,7 +96,7 @@ def test_a_study_runs_its_sweeps_with_its_profile_and_episodes():
     from gefu_sim.sweep.config import load_sweep
 
     quick, full = load_study("quick"), load_study("full")
-    assert {"illuminance", "sun_elevation", "speed", "standstill", "dvs_noise"} <= set(quick.sweeps)
+    assert {"illuminance", "sun_elevation", "speed", "standstill", "dvs_noise"} <= set(full.sweeps)
     q, f = study_sweep(quick, "speed"), study_sweep(full, "speed")
     assert q.profile == "quick" and q.closed_loop == load_sweep("speed").closed_loop  # the file's own size
     assert f.profile == "paper" and f.closed_loop.episodes == full.sweep_episodes == 20
