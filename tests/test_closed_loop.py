@@ -150,6 +150,7 @@ class _ExpertDrivenModelInputs(GefuPolicy):
         self.name, self.checkpoint, self.seen = "expert_driven_inputs", Path("none"), []
         model = GefuModel.__new__(GefuModel)  # no network: only the preprocessing is under test
         model.spec, model.event_scaling, model.window_ms, model.meta = spec, event_scaling, window_ms, {}
+        model.frames, model.last_gate = 1, None
         model.predict_deg = lambda x: self.seen.append(x.copy()) or np.zeros(len(x))
         self.model = model
 
