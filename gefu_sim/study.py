@@ -22,8 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gefu_sim.config import ConfigError, from_table, load_toml, require
-from gefu_sim.conventions import MAX_EPISODE_S
 from gefu_sim.paths import find_spec, shown_path, spec_names
+from gefu_sim.plans import ClosedLoopPlan
 
 # The study whose data and settings a profile's commands use when no study is named
 # (`gefu-sim evaluate --policy dbl` builds the quick study's data and checkpoint).
@@ -38,18 +38,6 @@ class DataPlan:
     def __post_init__(self) -> None:
         require(0 < self.train_minutes <= 600, "train_minutes", self.train_minutes, "in (0, 600] min")
         require(0 < self.test_minutes <= 600, "test_minutes", self.test_minutes, "in (0, 600] min")
-
-
-@dataclass(frozen=True)
-class ClosedLoopPlan:
-    episodes: int = 2
-    seconds: float = 15.0
-    seed: int = 100
-
-    def __post_init__(self) -> None:
-        require(isinstance(self.episodes, int) and 1 <= self.episodes <= 10_000, "episodes", self.episodes, "in [1, 10000]")
-        require(0 < self.seconds <= MAX_EPISODE_S, "seconds", self.seconds, f"in (0, {MAX_EPISODE_S:g}] s")
-        require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
 
 
 @dataclass(frozen=True)

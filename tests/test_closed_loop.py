@@ -20,7 +20,7 @@ from gefu_sim.policies.base import EnvControl, ExpertPolicy, GefuPolicy, Policy,
 from gefu_sim.policies.specs import PolicySpec
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_models import TINY, tiny_cache  # noqa: E402,F401  (fixture)
+from test_models import TINY  # noqa: E402
 
 
 def run_cli(*args, timeout=600):
@@ -241,7 +241,7 @@ def check_reports(printed: dict, out_dir: Path, name: str, scenarios, episodes: 
 
 
 @pytest.mark.slow
-def test_evaluate_end_to_end_on_a_tiny_checkpoint(tiny_cache, tmp_path):  # noqa: F811
+def test_evaluate_end_to_end_on_a_tiny_checkpoint(tiny_cache, tmp_path):
     ckpt = tmp_path / "tiny.safetensors"
     train_policy(PolicySpec(name="tiny", type="gefu", description="t", strategy="cmb"), tiny_cache,
                  get_profile("quick", **TINY), ckpt, progress=False)

@@ -12,8 +12,6 @@ import pytest
 import torch
 from sklearn.metrics import explained_variance_score, mean_squared_error
 
-from gefu_sim.data.cache import build_cache
-from gefu_sim.data.protocol import ProtocolConfig
 from gefu_sim.evaluation.metrics import bootstrap, direction_accuracy, explained_variance, rmse
 from gefu_sim.models.checkpoint import CheckpointError, load_checkpoint, load_tensors, save_checkpoint
 from gefu_sim.models.networks import GEFU1, GEFU2, PilotNet, build_model, count_parameters
@@ -22,19 +20,9 @@ from gefu_sim.models.train import train_policy
 from gefu_sim.policies.specs import PolicySpec
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_data import synthetic_recording  # noqa: E402
 
 TINY = dict(input_size=32, batch_size=8, epochs=2, patience=5, augment=False, bf16="off", num_workers=0,
             max_train_samples=None)
-
-
-@pytest.fixture(scope="module")
-def tiny_cache(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cache")
-    for k in range(2):
-        synthetic_recording(d / f"r{k}.hdf5", seconds=3.0, seed=k, condition=["day", "night"][k])
-    build_cache([d], d / "cache.h5", ProtocolConfig(sequence_s=1.0, train_s=0.7, keep_fraction=1.0), progress=False)
-    return d / "cache.h5"
 
 
 def spec(strategy="cmb", model="gefu", name=None, checkpoint=None):

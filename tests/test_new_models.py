@@ -5,15 +5,14 @@ and that each overfits a tiny cache and drives in the closed loop."""
 from __future__ import annotations
 
 import csv
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from gefu_sim.data.cache import Cache, build_cache
-from gefu_sim.data.protocol import TEST, TRAIN, ProtocolConfig
+from gefu_sim.data.cache import Cache
+from gefu_sim.data.protocol import TEST, TRAIN
 from gefu_sim.data.sequences import cache_segments, segment_ids, sequence_rows
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.models.backbones import VIT_TINY, learning_rate, resnet
@@ -22,22 +21,10 @@ from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import input_spec, train_policy
 from gefu_sim.policies.specs import PolicySpec, load_policy_spec
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_data import synthetic_recording  # noqa: E402
-
 TINY = dict(input_size=32, batch_size=8, epochs=1, patience=5, augment=False, bf16="off", num_workers=0,
             max_train_samples=None)
 NEW = {"mid": ("mid", "dbl", "profile"), "late": ("late", "dbl", "profile"), "xu": ("xu", "aps", "profile"),
        "cmb_vit": ("gefu", "cmb", "transformer")}
-
-
-@pytest.fixture(scope="module")
-def tiny_cache(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cache")
-    for k in range(2):
-        synthetic_recording(d / f"r{k}.hdf5", seconds=3.0, seed=k, condition=["day", "night"][k])
-    build_cache([d], d / "cache.h5", ProtocolConfig(sequence_s=1.0, train_s=0.7, keep_fraction=1.0), progress=False)
-    return d / "cache.h5"
 
 
 def _spec(name: str, checkpoint: Path | None = None) -> PolicySpec:

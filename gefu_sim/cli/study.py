@@ -48,7 +48,8 @@ def _sweep_values(args: argparse.Namespace) -> tuple[float, ...] | None:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from gefu_sim.sweep.config import SweepClosedLoop, SweepOpenLoop, adhoc_sweep, load_sweep, sweep_names
+    from gefu_sim.plans import ClosedLoopPlan
+    from gefu_sim.sweep.config import SweepOpenLoop, adhoc_sweep, load_sweep, sweep_names
     from gefu_sim.sweep.run import run_sweep
 
     if args.list:
@@ -67,7 +68,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             raise UserError("name a sweep (`gefu-sim sweep --list`) or give --base, --param and --values/--log-range")
         cfg = adhoc_sweep(args.base, args.param, values, policies or ("aps", "dvs", "cmb", "dbl"), name=args.out_name)
     plan = cfg.closed_loop
-    cfg = dataclasses.replace(cfg, closed_loop=SweepClosedLoop(
+    cfg = dataclasses.replace(cfg, closed_loop=ClosedLoopPlan(
         args.episodes if args.episodes is not None else plan.episodes,
         args.seconds if args.seconds is not None else plan.seconds,
         args.seed if args.seed is not None else plan.seed))

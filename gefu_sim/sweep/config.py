@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from gefu_sim.config import ConfigError, from_table, load_toml, require
-from gefu_sim.conventions import EVALUATION_SEED, MAX_EPISODE_S
 from gefu_sim.env.derive import current_value, derive_scenario, require_numeric
 from gefu_sim.env.scenario import Scenario, load_scenario
 from gefu_sim.evaluation.verdicts import METRIC_RULES
 from gefu_sim.paths import find_spec, shown_path, spec_names
+from gefu_sim.plans import ClosedLoopPlan
 
 CEILING, FLOOR = "expert", "straight"
 
@@ -45,18 +45,6 @@ def standstill_share_pct(sc: Scenario, seconds: float) -> float:
 
 
 X_MEASURES = {"standstill_share_pct": ("standstill share of the episode (%)", standstill_share_pct)}
-
-
-@dataclass(frozen=True)
-class SweepClosedLoop:
-    episodes: int = 2
-    seconds: float = 15.0
-    seed: int = EVALUATION_SEED
-
-    def __post_init__(self) -> None:
-        require(isinstance(self.episodes, int) and 1 <= self.episodes <= 10_000, "episodes", self.episodes, "in [1, 10000]")
-        require(0 < self.seconds <= MAX_EPISODE_S, "seconds", self.seconds, f"in (0, {MAX_EPISODE_S:g}] s")
-        require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
 
 
 @dataclass(frozen=True)
@@ -91,7 +79,7 @@ class SweepConfig:
     x_label: str = ""
     log_x: bool = False
     profile: str = "quick"
-    closed_loop: SweepClosedLoop = dataclasses.field(default_factory=SweepClosedLoop)
+    closed_loop: ClosedLoopPlan = dataclasses.field(default_factory=ClosedLoopPlan)
     open_loop: SweepOpenLoop = dataclasses.field(default_factory=SweepOpenLoop)
     breaking: Breaking = dataclasses.field(default_factory=Breaking)
     source: str = "<arguments>"
@@ -201,7 +189,7 @@ def load_sweep(name_or_path: str | Path, **overrides) -> SweepConfig:
     if not isinstance(fixed, dict):
         raise ConfigError(f"{shown}: [set] must be a table of key = value")
     table["fixed"] = tuple(_flatten(fixed))
-    table["closed_loop"] = from_table(SweepClosedLoop, table.get("closed_loop", {}), f"{shown}: [closed_loop]")
+    table["closed_loop"] = from_table(ClosedLoopPlan, table.get("closed_loop", {}), f"{shown}: [closed_loop]")
     table["open_loop"] = from_table(SweepOpenLoop, table.get("open_loop", {}), f"{shown}: [open_loop]")
     table["breaking"] = from_table(Breaking, table.get("breaking", {}), f"{shown}: [breaking]")
     cfg = from_table(SweepConfig, {"name": path.stem, "description": "", **table, **overrides, "source": shown}, shown)
