@@ -23,13 +23,13 @@ from gefu_sim.policies.base import EnvControl, GefuPolicy
 from gefu_sim.policies.specs import PolicySpec
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_models import TINY, tiny_cache  # noqa: E402,F401  (fixture)
+from test_models import TINY  # noqa: E402
 
 TINY_PROFILE = get_profile("quick", **TINY)
 
 
 @pytest.fixture(scope="module")
-def tiny_ckpt(tiny_cache, tmp_path_factory):  # noqa: F811
+def tiny_ckpt(tiny_cache, tmp_path_factory):
     path = tmp_path_factory.mktemp("ckpt") / "tiny.safetensors"
     spec = PolicySpec(name="tiny", type="gefu", description="t", strategy="cmb", data=str(tiny_cache),
                       checkpoint=str(path))
@@ -84,7 +84,7 @@ def test_closed_loop_refuses_a_scenario_with_another_step_before_any_work(tiny_c
     assert not (tmp_path / "out").exists()  # checked before the first scenario ran
 
 
-def test_a_checkpoint_trained_on_other_data_is_stale(tiny_ckpt, tiny_cache, tmp_path, monkeypatch):  # noqa: F811
+def test_a_checkpoint_trained_on_other_data_is_stale(tiny_ckpt, tiny_cache, tmp_path, monkeypatch):
     spec, path = tiny_ckpt
     monkeypatch.setattr("gefu_sim.models.profiles.get_profile", lambda name, **kw: TINY_PROFILE)  # for the rebuild
     assert checkpoint_staleness(spec, "quick") is None
