@@ -137,6 +137,11 @@ def headline_table(study: StudyConfig, ol, results) -> list[str]:
     return lines
 
 
+REFERENCES = {"expert": "the expert (privileged state)", "straight": "a zero-steering policy",
+              "sb3_ppo_state": "stable-baselines3 PPO on the privileged state",
+              "sb3_ppo_dvs": "stable-baselines3 PPO on DVS frames"}
+
+
 def _setup(study: StudyConfig, cache: Cache, results) -> list[str]:
     cl = study.closed_loop
     prof, paper = get_profile(study.profile), get_profile("paper")
@@ -145,13 +150,14 @@ def _setup(study: StudyConfig, cache: Cache, results) -> list[str]:
     day = load_scenario("day")
     size = f"{prof.input_size}×{prof.input_size}" if prof.input_size else f"{cache.crop}×{cache.crop}"
     return ["## Setup", "",
-            f"**Data.** One recording per condition ({', '.join(cache.conditions)}), DDD17 format, written by "
-            "`gefu-sim collect`: an expert (curvature feed-forward plus lateral feedback) drives with DART noise "
-            "injected, and the label is the expert's correction as a steering-wheel angle (ISO sign, degrees). "
+            f"**Data.** Per condition ({', '.join(cache.conditions)}), DDD17-format recordings written by "
+            f"`gefu-sim collect`: {study.data.train_minutes:g} min for training, in which an expert (curvature "
+            "feed-forward plus lateral feedback) drives with DART noise injected, and "
+            f"{study.data.test_minutes:g} min for the test split, separate noise-free drives on seeds never used "
+            "in training. The label is the expert's steering-wheel angle (ISO sign, degrees). "
             f"The cache holds {len(cache)} samples of {pr.window_ms:g} ms, a {cache.crop}×{cache.crop} crop of the "
-            f"{day.camera.width}×{day.camera.height} sensor. Split as in GEFU: the first {pr.train_s:g} s of every "
-            f"{pr.sequence_s:g} s to training, "
-            f"the rest to test. As in Maqueda et al.'s code, training keeps samples at ≥ {pr.train_min_speed_kmh:g} "
+            f"{day.camera.width}×{day.camera.height} sensor. "
+            f"As in Maqueda et al.'s code, training keeps samples at ≥ {pr.train_min_speed_kmh:g} "
             f"km/h and keeps {100 * pr.keep_fraction:.0f} % of those with |steering| < {pr.small_steer_deg:g}°; "
             f"scores count test samples at ≥ {pr.test_min_speed_kmh:g} km/h. Labels: mean "
             f"{cache.label_scaling.mean_deg:.1f}°, std {cache.label_scaling.std_deg:.1f}° (training split).", "",
@@ -167,8 +173,8 @@ def _setup(study: StudyConfig, cache: Cache, results) -> list[str]:
             f"{first.get('intervention_offset_m', INTERVENTION_OFFSET_M):g} m from the lane centre, leaves the road or "
             f"crashes, it is re-centred and the episode goes on; autonomy = 1 − {INTERVENTION_PENALTY_S:g} s × "
             "interventions / elapsed time (Bojarski et al. 2016), which goes negative when interventions come more "
-            "often than every 6 s. Intervals are 95 % t-intervals over the episodes. The expert (privileged state), "
-            "a zero-steering policy and stable-baselines3 PPO (on state and on DVS frames) are the references.", ""]
+            "often than every 6 s. Intervals are 95 % t-intervals over the episodes. References: "
+            + ", ".join(REFERENCES.get(b, b) for b in study.baselines) + ".", ""]
 
 
 def _open_loop(study: StudyConfig, ol, cache: Cache, open_dir: Path) -> list[str]:
@@ -180,8 +186,29 @@ def _open_loop(study: StudyConfig, ol, cache: Cache, open_dir: Path) -> list[str
         lines.append(f"| {p} | " + " | ".join(f"{float(ol[(p, c)]['rmse_deg']):.1f}" if (p, c) in ol else ""
                                                 for c in cache.conditions) + " |")
     lines += _seed_spread(study, ol)
+    lines += _gates(open_dir, cache.conditions)
     return lines + ["", f"![Fig. 2: predictions along a test sequence](open_loop/{open_dir.name}/fig2_sequence.png)", "",
                     f"![Fig. 3: wrong-direction predictions](open_loop/{open_dir.name}/fig3_wrong_direction.png)", ""]
+
+
+def _gates(open_dir: Path, conditions: list[str]) -> list[str]:
+    """Late fusion's gate per condition (open-loop test split): the weight it puts on the
+    grayscale branch, 1 − it on the events. Empty without a gated model's predictions."""
+    lines = []
+    for path in sorted(open_dir.glob("predictions_*.csv")):
+        with path.open() as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows or "gate_aps" not in rows[0]:
+            continue
+        gate = np.array([float(r["gate_aps"]) for r in rows])
+        cond = np.array([r["condition"] for r in rows])
+        cells = [f"{gate[cond == c].mean():.2f}" if np.any(cond == c) else "" for c in conditions]
+        lines.append(f"| {path.stem.removeprefix('predictions_')} | " + " | ".join(cells) + f" | {gate.mean():.2f} |")
+    if not lines:
+        return []
+    return ["", "Late fusion's gate, mean weight on the grayscale branch per condition (1 − it on the events; "
+            "`gate_aps` in the predictions CSV):", "",
+            "| model | " + " | ".join(conditions) + " | all |", "|---|" + "---|" * (len(conditions) + 1), *lines]
 
 
 def _seed_spread(study: StudyConfig, ol) -> list[str]:

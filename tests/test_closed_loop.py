@@ -153,6 +153,7 @@ class _ExpertDrivenModelInputs(GefuPolicy):
         model.frames, model.last_gate = 1, None
         model.predict_deg = lambda x: self.seen.append(x.copy()) or np.zeros(len(x))
         self.model = model
+        self.needs_events = spec.event_source != "counts"
 
     def act(self, obs, infos):
         self._expert = np.asarray(infos["expert_action"], np.float32).reshape(-1, 1)
@@ -162,8 +163,12 @@ class _ExpertDrivenModelInputs(GefuPolicy):
         return super()._commit(self._expert)
 
 
-def test_closed_loop_feeds_a_model_the_inputs_the_cache_holds_for_the_same_frame(tmp_path):
-    from gefu_sim.data.cache import Cache, build_cache
+@pytest.mark.parametrize("strategy", ["cmb", "cmb_voxel", "dvs_timesurface"])
+def test_closed_loop_feeds_a_model_the_inputs_the_cache_holds_for_the_same_frame(tmp_path, strategy):
+    """Counts (cmb), and the temporal representations, which the policy computes from the step's
+    event list and the cache from the recording's event stream (the time surface carrying its
+    state from the start of each)."""
+    from gefu_sim.data.cache import build_cache, open_with
     from gefu_sim.data.collect import record_scenario
     from gefu_sim.data.protocol import ProtocolConfig
     from gefu_sim.data.torch_dataset import CacheDataset
@@ -177,14 +182,14 @@ def test_closed_loop_feeds_a_model_the_inputs_the_cache_holds_for_the_same_frame
     record_scenario("racetrack", 1.0, tmp_path / "rec.hdf5", seed=3, noise_std=0.0, progress=False)  # 6.4 s, 1 chunk
     build_cache([tmp_path / "rec.hdf5"], tmp_path / "cache.h5", ProtocolConfig(window_ms=step_ms, keep_fraction=1.0),
                 progress=False)
-    cache = Cache(tmp_path / "cache.h5")
-    spec = InputSpec("cmb")  # ON, OFF, grayscale: both sensors
+    spec = InputSpec(strategy)  # both sensors
+    cache = open_with(tmp_path / "cache.h5", [spec.event_source], progress=False)
     dataset = CacheDataset(cache, np.arange(len(cache)), spec)
     policy = _ExpertDrivenModelInputs(spec, cache.event_scaling, step_ms)
     rows = evaluate_closed_loop(policy, ["racetrack"], episodes=1, seed=3, seconds=2.0, n_envs=1, out_dir=None,
                                 progress=False)["per_episode"]
     assert rows[0]["interventions"] == 0 and len(policy.seen) == 40
-    problems = {"ON": [], "OFF": [], "APS": []}
+    problems = {f"channel {c}": [] for c in range(spec.channels)}
     for step in range(1, 40):  # step k acts on the obs at k·50 ms: events of the window ending then, APS at then
         t_s = step * step_ms / 1000
         (i,) = np.flatnonzero(np.isclose(cache.t_s, t_s))  # the cache sample whose window ends at t_s

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from gefu_sim.data.cache import Cache
+from gefu_sim.data.cache import Cache, open_with
 from gefu_sim.data.protocol import TEST, TRAIN
 from gefu_sim.data.sequences import cache_segments, segment_ids, sequence_rows
 from gefu_sim.data.torch_dataset import CacheDataset
@@ -20,11 +20,14 @@ from gefu_sim.models.networks import GEFULate, build_model, count_parameters
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import input_spec, train_policy
 from gefu_sim.policies.specs import PolicySpec, load_policy_spec
+from gefu_sim.sensors.inputs import event_source
 
 TINY = dict(input_size=32, batch_size=8, epochs=1, patience=5, augment=False, bf16="off", num_workers=0,
             max_train_samples=None)
 NEW = {"mid": ("mid", "dbl", "profile"), "late": ("late", "dbl", "profile"), "xu": ("xu", "aps", "profile"),
-       "cmb_vit": ("gefu", "cmb", "transformer")}
+       "cmb_vit": ("gefu", "cmb", "transformer"), "dvs_voxel": ("gefu", "dvs_voxel", "profile"),
+       "cmb_voxel": ("gefu", "cmb_voxel", "profile"), "dvs_timesurface": ("gefu", "dvs_timesurface", "profile")}
+ARCH = {"mid": "mid", "late": "late", "xu": "xu"}  # the others are GEFU@1
 
 
 def _spec(name: str, checkpoint: Path | None = None) -> PolicySpec:
@@ -67,6 +70,29 @@ def test_shapes_and_parameter_counts_of_the_new_networks():
     per_layer = 12 * VIT_TINY["hidden_dim"] ** 2  # attention 4d² + MLP 2·d·4d, weights only
     assert per_layer * VIT_TINY["num_layers"] < count_parameters(vit) < 1.2 * per_layer * VIT_TINY["num_layers"] + 1.1e6
     assert count_parameters(build_model("gefu1", "swin_t", input_size=64)) == pytest.approx(28.3e6, rel=0.01)
+
+
+def test_temporal_inputs_widen_only_the_first_convolution():
+    from gefu_sim.config import ConfigError
+    from gefu_sim.models.backbones import adapt_first_conv
+
+    gefu1 = count_parameters(build_model("gefu1", "resnet18"))
+    for channels in (5, 6):  # dvs_voxel, cmb_voxel
+        net = build_model("gefu1", "resnet18", in_channels=channels).eval()
+        with torch.no_grad():
+            assert net(torch.rand(2, channels, 64, 64)).shape == (2, 1)
+        assert count_parameters(net) == gefu1 + (channels - 3) * 64 * 7 * 7  # conv1: 64 × C × 7 × 7, no bias
+    for backbone, channels in (("vit_tiny", 5), ("swin_t", 6)):
+        with torch.no_grad():
+            assert build_model("gefu1", backbone, input_size=64, in_channels=channels)(
+                torch.rand(1, channels, 64, 64)).shape == (1, 1)
+    # the adapted kernel answers a constant image as the RGB one did
+    conv = torch.nn.Conv2d(3, 8, 3, bias=False)
+    wide = adapt_first_conv(conv, 5)
+    with torch.no_grad():
+        torch.testing.assert_close(wide(torch.ones(1, 5, 4, 4)), conv(torch.ones(1, 3, 4, 4)))
+    with pytest.raises(ConfigError, match="3-channel"):
+        build_model("gefu2", "resnet18", in_channels=5)
 
 
 def test_the_dilated_encoder_keeps_resolution_and_matches_torchvisions_dilation():
@@ -162,15 +188,15 @@ def test_each_new_model_overfits_a_tiny_cache_and_drives(tiny_cache, tmp_path, n
     from gefu_sim.policies.base import make_policy
 
     spec = _spec(name, tmp_path / f"{name}.safetensors")
-    cache = Cache(tiny_cache)
+    cache = open_with(tiny_cache, [event_source(spec.strategy)], progress=False)  # a temporal input's dataset
     profile = get_profile("quick", **TINY)
     ds = CacheDataset(cache, cache.indices(TRAIN)[:16], input_spec(spec.strategy, cache, profile, spec.backbone_for(profile)),
                       frames=spec.sequence_frames)
     x = torch.stack([ds[k][0] for k in range(16)])
     y = torch.linspace(-1, 1, 16)[:, None]  # distinct targets: the net must tell the samples apart
     torch.manual_seed(0)
-    model = build_model({"mid": "mid", "late": "late", "xu": "xu", "cmb_vit": "gefu1"}[name], spec.backbone_for(profile),
-                        input_size=32, frames=spec.sequence_frames)
+    model = build_model(ARCH.get(name, "gefu1"), spec.backbone_for(profile), input_size=32, frames=spec.sequence_frames,
+                        in_channels=x.shape[1] if name not in ARCH else 3)
     opt = torch.optim.Adam(model.parameters(), lr=learning_rate(spec.backbone_for(profile), 1e-3))
     losses = []
     # the synthetic samples differ little once resized to 32 px (sd across samples 0.017): the ViT

@@ -11,25 +11,30 @@ from gefu_sim.bench.common import median_seconds, print_table, write_results
 from gefu_sim.models.networks import build_model, count_parameters
 from gefu_sim.models.train import cpu_has_bf16_matmul
 
-CASES = [  # (model, architecture, backbone, input side, profile)
-    ("GEFU@1", "gefu1", "resnet50", 200, "paper"),
-    ("GEFU@2", "gefu2", "resnet50", 200, "paper"),
-    ("GEFU@1", "gefu1", "resnet18", 64, "quick"),
-    ("GEFU@2", "gefu2", "resnet18", 64, "quick"),
-    ("PilotNet", "pilotnet", "none", 64, "quick"),
+CASES = [  # (model, architecture, backbone, input side, profile, input channels)
+    ("GEFU@1", "gefu1", "resnet50", 200, "paper", 3),
+    ("GEFU@2", "gefu2", "resnet50", 200, "paper", 6),
+    ("GEFU@1", "gefu1", "resnet18", 64, "quick", 3),
+    ("GEFU@2", "gefu2", "resnet18", 64, "quick", 6),
+    ("PilotNet", "pilotnet", "none", 64, "quick", 3),
     # issue 17's models at the quick profile's size, beside GEFU@1 above
-    ("mid", "mid", "resnet18", 64, "quick"),
-    ("late", "late", "resnet18", 64, "quick"),
-    ("Xu FCN-LSTM (K = 4)", "xu", "resnet18", 64, "quick"),
-    ("GEFU@1", "gefu1", "vit_tiny", 64, "quick"),
+    ("mid", "mid", "resnet18", 64, "quick", 6),
+    ("late", "late", "resnet18", 64, "quick", 6),
+    ("Xu FCN-LSTM (K = 4)", "xu", "resnet18", 64, "quick", 12),
+    ("GEFU@1", "gefu1", "vit_tiny", 64, "quick", 3),
+    ("GEFU@1 dvs_voxel", "gefu1", "resnet18", 64, "quick", 5),
+    ("GEFU@1 cmb_voxel", "gefu1", "resnet18", 64, "quick", 6),
 ]
-CHANNELS = {"gefu2": 6, "mid": 6, "late": 6, "xu": 12}  # 3 for the others
 
 
-def measure(arch: str, backbone: str, side: int, bf16: bool, repeats: int, device: torch.device) -> dict:
+def _model(arch: str, backbone: str, side: int, channels: int) -> torch.nn.Module:
+    """The network; GEFU@1 reads all its channels, the others split theirs into 3-channel images."""
+    return build_model(arch, backbone, input_size=side, in_channels=channels if arch == "gefu1" else 3)
+
+
+def measure(arch: str, backbone: str, side: int, channels: int, bf16: bool, repeats: int, device: torch.device) -> dict:
     torch.manual_seed(0)
-    model = build_model(arch, backbone, input_size=side).to(device)
-    channels = CHANNELS.get(arch, 3)
+    model = _model(arch, backbone, side, channels).to(device)
     fmt = torch.channels_last if bf16 else torch.contiguous_format
     model = model.to(memory_format=fmt)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -67,12 +72,12 @@ def measure(arch: str, backbone: str, side: int, bf16: bool, repeats: int, devic
 def run(out_dir: Path, repeats: int = 5) -> list[dict]:
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     rows = []
-    for name, arch, backbone, side, profile in CASES:
-        fp32 = measure(arch, backbone, side, False, repeats, device)
-        bf16 = measure(arch, backbone, side, True, repeats, device)
+    for name, arch, backbone, side, profile, channels in CASES:
+        fp32 = measure(arch, backbone, side, channels, False, repeats, device)
+        bf16 = measure(arch, backbone, side, channels, True, repeats, device)
         for precision, r in (("fp32", fp32), ("bf16+channels_last", bf16)):
             rows.append({"model": name, "backbone": backbone, "input": side, "profile": profile, "precision": precision,
-                         "parameters": count_parameters(build_model(arch, backbone, input_size=side)),
+                         "channels": channels, "parameters": count_parameters(_model(arch, backbone, side, channels)),
                          **r, "train_speedup_vs_fp32": r["train_samples_per_s"] / fp32["train_samples_per_s"],
                          "b1_speedup_vs_fp32": fp32["latency_b1_ms"] / r["latency_b1_ms"]})
     extra = {"device": torch.cuda.get_device_name(0) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads",

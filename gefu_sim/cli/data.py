@@ -32,14 +32,21 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     from gefu_sim.data import inspect
 
     if args.action == "build":
-        from gefu_sim.data.cache import build_cache
+        from gefu_sim.data.cache import add_representation, build_cache
         from gefu_sim.data.protocol import ProtocolConfig
+        from gefu_sim.sensors.event_representations import REPRESENTATIONS
 
         try:
             cfg = ProtocolConfig(window_ms=parse_window_ms(args.window), lookahead_ms=args.lookahead_ms, seed=args.seed)
         except ValueError as exc:
             raise UserError(f"dataset build: {exc}") from None
+        extra = [r for r in (args.representations or "").split(",") if r]
+        unknown = [r for r in extra if r not in REPRESENTATIONS]
+        if unknown:
+            raise UserError(f"dataset build: unknown representation {unknown[0]!r}; choose from {', '.join(REPRESENTATIONS)}")
         summary = build_cache(args.sources, args.out, cfg, crop_px=args.crop, rotate180=args.rotate180)
+        for name in extra:
+            add_representation(args.out, name)
         print(json.dumps(summary) if args.json else
               f"wrote {summary['out']}: {summary['samples']} samples from {summary['recordings']} recording(s) "
               f"(train {summary['train']}, test {summary['test']}, dropped {summary['dropped']}, "
@@ -78,6 +85,9 @@ def add_parsers(sub) -> None:
                    help=f"centre crop side in pixels (at most the sensor's height, {min(DVS_SHAPE)})")
     b.add_argument("--rotate180", action="store_true", help="DDD20 Ford Focus recordings (camera upside down)")
     b.add_argument("--seed", type=int, default=0, help="balancing seed")
+    b.add_argument("--representations", default="", metavar="NAMES",
+                   help="also store temporal event inputs: voxel, time_surface (comma-separated; training a "
+                        "policy that reads one adds it when missing)")
     b.add_argument("--out", required=True)
     b.add_argument("--json", action="store_true")
     i = dsub.add_parser("info", help="what a recording, export or cache holds")

@@ -10,8 +10,14 @@ Layout (N samples; S×S the crop):
   condition     int16  (N,)           index into attrs["conditions"]
   split         uint8  (N,)           0 train, 1 test, 2 train sample dropped (balancing/slow),
                                        3 test sample below the scoring speed
+  voxel         uint8  (N, 5, S, S)   optional: the window's voxel grid, as stored codes
+  time_surface  uint8  (N, 2, S, S)   optional: the time surface at the window's end, as codes
 attrs: gefu_format="cache", protocol, crop, sources, conditions, event_scaling and
-label_scaling (JSON, fitted on the kept training samples), fingerprint.
+label_scaling (JSON, fitted on the kept training samples), fingerprint, rotate180.
+
+The temporal representations (gefu_sim/sensors/event_representations.py) are added on demand
+by `add_representation` — by training a policy that reads one, or `gefu-sim dataset build
+--representations` — from the same raw recordings, so a cache and its checkpoints stay valid.
 
 Built streaming, one recording and one batch at a time (memory independent of length),
 into a temporary file renamed on success.
@@ -22,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import h5py
@@ -29,8 +36,10 @@ import numpy as np
 from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_path
+from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN, LabelScaling, ProtocolConfig, balance, split_codes
 from gefu_sim.data.reader import DataError, ExportRecording, RawRecording, detect_format, open_h5
+from gefu_sim.sensors.event_representations import REPRESENTATIONS, RepresentationStream
 from gefu_sim.sensors.inputs import EventScaling, EventStatsAccumulator, crop
 
 CROP = 200
@@ -156,6 +165,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
             h5.attrs["event_scaling"] = json.dumps(events_scaling.to_dict())
             h5.attrs["label_scaling"] = json.dumps(labels_scaling.to_dict())
             h5.attrs["fingerprint"] = fingerprint(paths, cfg, crop_px)
+            h5.attrs["rotate180"] = bool(rotate180)
             split = h5["split"][:]
             summary = {"out": str(out), "samples": int(samples.n), "events": int(n_events),
                        "train": int(np.sum(split == TRAIN)), "test": int(np.sum(split == TEST)),
@@ -289,6 +299,8 @@ class Cache:
             self.event_scaling = EventScaling.from_dict(json.loads(a["event_scaling"]))
             self.label_scaling = LabelScaling.from_dict(json.loads(a["label_scaling"]))
             self.fingerprint = str(a["fingerprint"])
+            self.rotate180 = bool(a.get("rotate180", False))
+            self.representations = tuple(n for n in REPRESENTATIONS if n in h5)
             self.split = h5["split"][:]
             self.steering_deg = h5["steering_deg"][:]
             self.speed_kmh = h5["speed_kmh"][:]
@@ -303,13 +315,86 @@ class Cache:
     def indices(self, split: int) -> np.ndarray:
         return np.flatnonzero(self.split == split)
 
-    def sample(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """(aps S×S uint8, events 2×S×S uint8) of sample i; opens the file per process."""
+    def sample(self, i: int, source: str = "counts") -> tuple[np.ndarray, np.ndarray]:
+        """(aps S×S uint8, events C×S×S uint8) of sample i: the ON/OFF counts, or the codes of a
+        temporal representation (source "voxel" or "time_surface"); opens the file per process."""
         if self._h5 is None or self._pid != os.getpid():
             self._h5, self._pid = h5py.File(self.path, "r"), os.getpid()
-        return self._h5["aps"][i], self._h5["events"][i]
+        if source != "counts" and source not in self.representations:
+            raise DataError(f"{self.path}: the cache holds no {source} representation; add it with "
+                            f"`gefu-sim dataset build --representations {source}`")
+        return self._h5["aps"][i], self._h5["events" if source == "counts" else source][i]
 
     def __getstate__(self):  # DataLoader workers reopen the file themselves
         state = dict(self.__dict__)
         state["_h5"] = None
         return state
+
+
+def _event_windows(rec: RawRecording, window_us: int):
+    """(t_end_us, events) of a raw recording's windows, the same windows as iter_counts (both
+    start at the first packet and cut (t, t + window_us]), with a flag: has an APS frame
+    arrived by this window's end (the cache's rows start at the first such window)."""
+    seen_frame = False
+    for win in rec.iter_windows(window_us):
+        seen_frame = seen_frame or bool(win.frames)
+        yield win.t_end_us, win.events, seen_frame
+
+
+def add_representation(path: str | Path, name: str, progress: bool = True) -> None:
+    """Add the temporal representation `name` ("voxel", "time_surface") of every sample to a
+    cache, in place, from its raw recordings: computed on the whole sensor over each recording's
+    continuous event stream (the time surface carries its state from the recording's start, as
+    the closed loop carries it from the episode's), then cropped like the counts. Written under
+    a temporary name and renamed when complete, so an interrupted run leaves no half dataset."""
+    if name not in REPRESENTATIONS:
+        raise DataError(f"unknown event representation {name!r}; choose one of {', '.join(REPRESENTATIONS)}")
+    cache = Cache(path)
+    if name in cache.representations:
+        return
+    sources = [Path(s) for s in cache.sources]
+    if any(not s.exists() for s in sources) or fingerprint(sources, cache.protocol, cache.crop) != cache.fingerprint:
+        raise DataError(f"{path}: its recordings are missing or changed since it was built; the {name} input is "
+                        "computed from them: rebuild the cache with `gefu-sim dataset build`")
+    window_us, s_px = cache.protocol.window_us, cache.crop
+    h, w = DVS_SHAPE
+    partial = f"{name}.partial"
+    with h5py.File(path, "a") as h5:
+        if partial in h5:
+            del h5[partial]  # left by an interrupted run
+        stream = RepresentationStream(name, w, h, window_us)
+        ds = h5.create_dataset(partial, (len(cache), stream.channels, s_px, s_px), np.uint8,
+                               chunks=(EVENT_CHUNK, stream.channels, s_px, s_px), compression="lzf")
+        for rec_index, src in enumerate(tqdm(sources, desc=f"{name} representation", unit="recording",
+                                             disable=not progress)):
+            rows = np.flatnonzero(cache.recording == rec_index)
+            with open_h5(src) as probe:
+                if detect_format(probe) != "raw":
+                    raise DataError(f"{src}: a ddd20-utils export holds event counts, not events; the {name} "
+                                    "input needs the raw recordings")
+            rec = RawRecording(src, rotate180=cache.rotate180)
+            stream.reset()
+            k, t0 = 0, None
+            for t_end, events, started in _event_windows(rec, window_us):
+                codes = stream.window(events, t_end)
+                if not started or k >= len(rows):
+                    continue
+                t0 = t_end - window_us if t0 is None else t0
+                if abs((t_end - t0) - cache.t_s[rows[k]] * 1e6) > 1:
+                    raise DataError(f"{path}: window {k} of {src.name} ends at {(t_end - t0) / 1e6:.6f} s, the cache's "
+                                    f"row at {cache.t_s[rows[k]]:.6f} s; rebuild the cache with `gefu-sim dataset build`")
+                ds[rows[k]] = crop(codes, s_px, s_px)
+                k += 1
+            rec.close()
+            if k != len(rows):
+                raise DataError(f"{path}: {src.name} gave {k} windows for the cache's {len(rows)}; rebuild the cache")
+        h5.move(partial, name)
+
+
+def open_with(path: str | Path, sources: Iterable[str] = (), progress: bool = True) -> Cache:
+    """The cache at `path`, with every temporal representation in `sources` added first where it
+    is missing ("counts" needs nothing): what training and scoring a policy call."""
+    for source in dict.fromkeys(sources):
+        if source != "counts" and source not in Cache(path).representations:
+            add_representation(path, source, progress)
+    return Cache(path)

@@ -73,7 +73,7 @@ def info(path: str | Path) -> dict:
                "splits": {name: int(np.sum(cache.split == code)) for code, name in SPLIT_NAMES.items()},
                "conditions": cache.conditions, "window_ms": cache.protocol.window_ms, "crop": cache.crop,
                "event_scaling": cache.event_scaling.to_dict(), "label_scaling": cache.label_scaling.to_dict(),
-               "fingerprint": cache.fingerprint}
+               "fingerprint": cache.fingerprint, "representations": list(cache.representations)}
     out["steering_deg_min"] = float(np.min(steer)) if len(steer) else None
     out["steering_deg_max"] = float(np.max(steer)) if len(steer) else None
     out["path"] = str(path)
@@ -83,7 +83,8 @@ def info(path: str | Path) -> dict:
 def format_info(d: dict) -> str:
     lines = [f"{d['path']}: {d['format']}"]
     for key in ("duration_s", "n_events", "n_events_lower_bound", "n_events_note", "n_aps_frames", "samples", "splits",
-                "conditions", "condition", "window_ms", "steering_deg_min", "steering_deg_max", "signals"):
+                "conditions", "condition", "window_ms", "representations", "steering_deg_min", "steering_deg_max",
+                "signals"):
         if key in d:
             value = d[key]
             if isinstance(value, float):

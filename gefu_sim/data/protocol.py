@@ -119,8 +119,9 @@ class AugmentConfig:
 
 def augment(aps: np.ndarray, events: np.ndarray, steering: float, rng: np.random.Generator,
             cfg: AugmentConfig = AugmentConfig()) -> tuple[np.ndarray, np.ndarray, float]:
-    """Random similarity transform + brightness + flip of one sample (uint8 H×W APS,
-    (2, H, W) counts). A horizontal flip mirrors the road, so the steering label flips sign."""
+    """Random similarity transform + brightness + flip of one sample (uint8 H×W APS, uint8
+    (C, H, W) event planes: counts or a representation's codes, warped with nearest neighbours
+    so no value is invented). A horizontal flip mirrors the road, so the steering label flips sign."""
     h, w = aps.shape
     angle = rng.uniform(-cfg.max_rotation_deg, cfg.max_rotation_deg)
     scale = 1 + rng.uniform(-cfg.max_scale, cfg.max_scale)
@@ -129,7 +130,7 @@ def augment(aps: np.ndarray, events: np.ndarray, steering: float, rng: np.random
     warp = lambda img, interp: cv2.warpAffine(img, m, (w, h), flags=interp, borderMode=cv2.BORDER_REFLECT)  # noqa: E731
     gain = 1 + rng.uniform(-cfg.max_brightness, cfg.max_brightness)
     aps_out = np.clip(warp(aps, cv2.INTER_LINEAR).astype(np.float32) * gain, 0, 255).astype(np.uint8)
-    ev_out = np.stack([warp(events[c], cv2.INTER_NEAREST) for c in range(2)])
+    ev_out = np.stack([warp(events[c], cv2.INTER_NEAREST) for c in range(len(events))])
     if rng.random() < cfg.flip_probability:
         aps_out, ev_out, steering = aps_out[:, ::-1].copy(), ev_out[:, :, ::-1].copy(), -steering
     return aps_out, ev_out, steering

@@ -43,7 +43,7 @@ class CacheDataset(Dataset):
         return np.array([i]) if self.segments is None else sequence_rows(self.segments, i, self.frames)
 
     def _frame(self, row: int, steering: float, key: tuple) -> tuple[np.ndarray, float]:
-        aps, events = self.cache.sample(row)
+        aps, events = self.cache.sample(row, self.spec.event_source)
         if self.augment_cfg is not None:  # one generator state per item: every frame gets the same transform
             aps, events, steering = augment(aps, events, steering, np.random.default_rng(key), self.augment_cfg)
         return build_input(aps, events, self.cache.event_scaling, self.spec), steering

@@ -63,7 +63,8 @@ class GefuDrivingEnv(gym.Env):
         autonomy protocol); info["intervention"] and info["departure"] report it.
         episode_s overrides the scenario's episode length. reset(options={"scenario": ...,
         "episode_s": ...}) reconfigures the env for another scenario (env pools reuse one env
-        process for a whole study)."""
+        process for a whole study); options={"return_events": bool} switches info["events"]
+        (the step's event list; the DVS then runs its event path) for the episodes from then on."""
         self.sensors = sensors
         self.intervention_offset_m = intervention_offset_m
         if render_mode not in (None, "rgb_array"):
@@ -140,6 +141,8 @@ class GefuDrivingEnv(gym.Env):
         super().reset(seed=seed)
         if options and ("scenario" in options or "episode_s" in options):
             self._configure(options.get("scenario", self.scenario), options.get("episode_s"))
+        if options and "return_events" in options:  # per episode: a pool's envs serve policies that differ
+            self.return_events = bool(options["return_events"])
         sc = self.scenario
         seeds = self._episode_seeds()
         if self.task == "country_road":
@@ -342,6 +345,7 @@ class GefuDrivingEnv(gym.Env):
             "crashed": bool(v.crashed),
             "distance_m": float(self.route.distance_m(s)),
             "t_s": self.t_us * 1e-6,
+            "t_us": int(self.t_us),  # the step's end: its events are those stamped in (t_us − step, t_us]
             "condition": self.scenario.condition,
             "exposure_us": self.rig.exposure_us,
             "state": self._privileged_state(s),

@@ -16,7 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_open, atomic_write_text
-from gefu_sim.data.cache import Cache, build_cache, expand_sources, fingerprint
+from gefu_sim.data.cache import Cache, build_cache, expand_sources, fingerprint, open_with
 from gefu_sim.data.protocol import TEST, ProtocolConfig
 from gefu_sim.data.reader import detect_format, open_h5
 from gefu_sim.data.sequences import cache_segments, sequence_rows
@@ -71,8 +71,9 @@ def predict_split(model: GefuModel, cache: Cache, split: int = TEST, batch: int 
 
     def item(i: int) -> np.ndarray:
         if segments is None:
-            return model.inputs(*cache.sample(i))
-        return np.concatenate([model.inputs(*cache.sample(int(r))) for r in sequence_rows(segments, i, model.frames)])
+            return model.inputs(*cache.sample(i, model.spec.event_source))
+        return np.concatenate([model.inputs(*cache.sample(int(r), model.spec.event_source))
+                               for r in sequence_rows(segments, i, model.frames)])
 
     preds, gates = [], []
     for a in tqdm(range(0, len(idx), batch), desc="predict", unit="batch", disable=not progress, leave=False):
@@ -108,7 +109,7 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
             models[seed_name(spec.name, seed)] = (spec, GefuModel(ckpt, strategy=spec.strategy))
     window = next(iter(models.values()))[1].window_ms
     cache_path = resolve_data(data, window)
-    cache = Cache(cache_path)
+    cache = open_with(cache_path, (m.spec.event_source for _, m in models.values()), progress)
     if not len(cache.indices(TEST)):
         raise UserError(f"{cache_path}: no test samples (recordings shorter than the split's 40 s training part?)")
     out = out_root / Path(data).stem

@@ -58,10 +58,11 @@ def _serve(conn, env_kwargs: dict) -> None:
             cmd, arg = conn.recv()
             try:
                 if cmd == "reset":
-                    scenario, seed, seconds = arg
+                    scenario, seed, seconds, events = arg
                     if env is None:
                         env = GefuDrivingEnv(scenario=scenario, episode_s=seconds, **env_kwargs)
-                    reply = env.reset(seed=seed, options={"scenario": scenario, "episode_s": seconds})
+                    reply = env.reset(seed=seed, options={"scenario": scenario, "episode_s": seconds,
+                                                          "return_events": events})
                 elif cmd == "step":
                     obs, _, _, _, info = env.step(arg)
                     reply = (obs, info)
@@ -114,16 +115,19 @@ class EnvPool:
                 raise RuntimeError(f"env worker failed:\n{reply}")
         return [reply for _, reply in replies]
 
-    def reset(self, scenario: Scenario, seeds: list[int], seconds: float) -> tuple[dict, dict]:
+    def reset(self, scenario: Scenario, seeds: list[int], seconds: float, events: bool = False) -> tuple[dict, dict]:
+        """Start len(seeds) episodes of `scenario`; events: put each step's event list in its info
+        (for policies that read a temporal representation; the others need only the counts)."""
         if not 1 <= len(seeds) <= self.n:
             raise ValueError(f"{len(seeds)} episodes do not fit a pool of {self.n} envs")
         self.active = len(seeds)
         if self.n == 1:
             if self._local is None:
                 self._local = GefuDrivingEnv(scenario=scenario, episode_s=seconds, **self._kwargs)
-            pairs = [self._local.reset(seed=seeds[0], options={"scenario": scenario, "episode_s": seconds})]
+            pairs = [self._local.reset(seed=seeds[0], options={"scenario": scenario, "episode_s": seconds,
+                                                               "return_events": events})]
         else:
-            pairs = self._call("reset", [(scenario, seed, seconds) for seed in seeds])
+            pairs = self._call("reset", [(scenario, seed, seconds, events) for seed in seeds])
         return stack_obs([p[0] for p in pairs]), stack_infos([p[1] for p in pairs])
 
     def step(self, actions: np.ndarray) -> tuple[dict, dict]:

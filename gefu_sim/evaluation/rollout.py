@@ -50,7 +50,7 @@ def rollout(policy: Policy, sc: Scenario, seeds: list[int], seconds: float | Non
     for first in range(0, len(seeds), pool.n):
         batch = list(seeds[first:first + pool.n])
         frames = film if (film is not None and first == 0) else None
-        obs, infos = pool.reset(sc, batch, length_s)
+        obs, infos = pool.reset(sc, batch, length_s, events=policy.needs_events)
         run = _round_overlapped if pool.n > 1 and len(batch) > 1 else _round_batched
         traj = run(policy, sc, control, steps, pool, obs, infos, frames, on_step)
         for seed, t in zip(batch, traj):

@@ -88,9 +88,39 @@ def dilate_last_stage(net: nn.Module) -> None:
                 first = False
 
 
+def adapt_first_conv(conv: nn.Conv2d, in_channels: int) -> nn.Conv2d:
+    """The first convolution for `in_channels` inputs (the voxel grid's 5 bins) instead of RGB:
+    each new input channel gets the mean of the RGB kernels, scaled by 3/C so that a constant
+    image gives the same response (timm's adapt_input_conv rule; with ImageNet weights it keeps
+    their edge filters, with random ones it keeps the initialisation's scale)."""
+    if in_channels == conv.in_channels:
+        return conv
+    new = nn.Conv2d(in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding, conv.dilation,
+                    bias=conv.bias is not None)
+    with torch.no_grad():
+        mean = conv.weight.mean(dim=1, keepdim=True)
+        new.weight.copy_(mean.repeat(1, in_channels, 1, 1) * (conv.in_channels / in_channels))
+        if conv.bias is not None:
+            new.bias.copy_(conv.bias)
+    return new
+
+
 def trunk(name: str, imagenet_weights: str | Path | None = None, input_size: int = 224,
-          dilate_last: bool = False) -> tuple[nn.Module, int]:
-    """A backbone without its classifier: (module (B, 3, S, S) → (B, width), width)."""
+          dilate_last: bool = False, in_channels: int = 3) -> tuple[nn.Module, int]:
+    """A backbone without its classifier: (module (B, C, S, S) → (B, width), width); C = 3
+    but for the temporal event inputs (gefu_sim.sensors.inputs.CHANNELS)."""
+    net, width = _trunk(name, imagenet_weights, input_size, dilate_last)
+    if in_channels != 3:
+        if name in RESNETS:
+            net.conv1 = adapt_first_conv(net.conv1, in_channels)
+        elif name == "swin_t":
+            net.features[0][0] = adapt_first_conv(net.features[0][0], in_channels)
+        else:
+            net.conv_proj = adapt_first_conv(net.conv_proj, in_channels)
+    return net, width
+
+
+def _trunk(name: str, imagenet_weights: str | Path | None, input_size: int, dilate_last: bool) -> tuple[nn.Module, int]:
     if name not in BACKBONES:
         raise ConfigError(f"unknown backbone {name!r}; choose one of {', '.join(BACKBONES)}")
     if name in RESNETS:

@@ -17,7 +17,8 @@ from safetensors.torch import save_file
 
 from gefu_sim.atomic import atomic_path, atomic_write_text
 from gefu_sim.errors import CheckpointError
-from gefu_sim.models.networks import build_model
+from gefu_sim.models.networks import build_model, input_channels
+from gefu_sim.sensors.inputs import InputSpec
 
 FORMAT = "gefu-sim checkpoint v1"
 
@@ -74,8 +75,9 @@ def load_checkpoint(path: str | Path, strategy: str | None = None, backbone: str
             raise CheckpointError(f"{path}: checkpoint {key} is {meta.get(key)!r} but {expected!r} was asked for; "
                                   f"retrain with `gefu-sim train` or point the policy spec at the right file")
     crop = meta.get("input", {}).get("crop_height", 200)
+    channels = input_channels(meta["architecture"], InputSpec(**meta["input"]).channels) if "input" in meta else 3
     model = build_model(meta["architecture"], meta["backbone"], input_size=meta.get("input", {}).get("size") or crop,
-                        frames=int(meta.get("frames", 1)))
+                        frames=int(meta.get("frames", 1)), in_channels=channels)
     try:
         model.load_state_dict(load_tensors(path))
     except RuntimeError as exc:

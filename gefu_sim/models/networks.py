@@ -21,6 +21,7 @@ from torch import nn
 from gefu_sim.config import ConfigError
 from gefu_sim.models.backbones import BACKBONES, ResNetStem, ResNetTail, input_size_for, trunk
 
+TEMPORAL = ("dvs_voxel", "cmb_voxel", "dvs_timesurface")  # gefu_sim.sensors.inputs.EVENT_SOURCE
 ARCHITECTURES = ("gefu1", "gefu2", "mid", "late", "xu", "pilotnet")
 HEAD_UNITS = 1024
 GATE_UNITS = 64
@@ -32,13 +33,14 @@ def regression_head(in_features: int) -> nn.Sequential:
 
 
 class GEFU1(nn.Module):
-    def __init__(self, backbone: str = "resnet50", imagenet_weights: str | Path | None = None, input_size: int = 224) -> None:
+    def __init__(self, backbone: str = "resnet50", imagenet_weights: str | Path | None = None, input_size: int = 224,
+                 in_channels: int = 3) -> None:
         super().__init__()
-        self.backbone, width = trunk(backbone, imagenet_weights, input_size)
+        self.backbone, width = trunk(backbone, imagenet_weights, input_size, in_channels=in_channels)
         self.head = regression_head(width)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, 3, S, S) in [0, 1] → (B, 1) normalised steering."""
+        """x: (B, C, S, S) in [0, 1] (C = 3, or the temporal inputs' 5-6) → (B, 1) normalised steering."""
         return self.head(self.backbone(x))
 
 
@@ -138,12 +140,15 @@ class PilotNet(nn.Module):
 
 
 def build_model(architecture: str, backbone: str, imagenet_weights: str | Path | None = None, input_size: int = 224,
-                frames: int = 4) -> nn.Module:
+                frames: int = 4, in_channels: int = 3) -> nn.Module:
     """The network of an architecture; input_size: the square input (ViTs fix it; the others
-    accept any), frames: the sequence length K of `xu`."""
+    accept any), frames: the sequence length K of `xu`, in_channels: the input's channels
+    (`input_channels`; only GEFU@1 takes other than 3 per image)."""
     size = input_size_for(backbone, input_size) if backbone in BACKBONES else input_size
+    if in_channels != 3 and architecture != "gefu1":
+        raise ConfigError(f"{architecture} takes 3-channel images, not {in_channels} channels")
     if architecture == "gefu1":
-        return GEFU1(backbone, imagenet_weights, size)
+        return GEFU1(backbone, imagenet_weights, size, in_channels)
     if architecture == "gefu2":
         return GEFU2(backbone, imagenet_weights, size)
     if architecture == "mid":
@@ -157,8 +162,16 @@ def build_model(architecture: str, backbone: str, imagenet_weights: str | Path |
     raise ConfigError(f"unknown architecture {architecture!r}; choose one of {', '.join(ARCHITECTURES)}")
 
 
+def input_channels(architecture: str, spec_channels: int) -> int:
+    """build_model's in_channels for an input spec's channel count: GEFU@1 reads the whole stack
+    (3, or 5-6 for the temporal event inputs); the two-image networks split 6 into 3 + 3."""
+    return spec_channels if architecture == "gefu1" else 3
+
+
 def architecture_for(strategy: str, model: str = "gefu") -> str:
     """The network a policy's (model, input strategy) pair needs."""
+    if model != "gefu" and strategy in TEMPORAL:
+        raise ConfigError(f"the {strategy} input feeds a GEFU@1 network (model gefu), not {model!r}")
     if model == "pilotnet":
         if strategy != "aps":
             raise ConfigError(f"PilotNet takes the grayscale image (strategy aps), not {strategy!r}")

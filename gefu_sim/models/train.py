@@ -34,13 +34,14 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_write_text
-from gefu_sim.data.cache import Cache
+from gefu_sim.data.cache import Cache, open_with
 from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.data.protocol import TRAIN, AugmentConfig
+from gefu_sim.data.reader import DataError
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.models.backbones import input_size_for, learning_rate
 from gefu_sim.models.checkpoint import load_tensors, read_meta, save_checkpoint, save_tensors
-from gefu_sim.models.networks import architecture_for, build_model, count_parameters
+from gefu_sim.models.networks import architecture_for, build_model, count_parameters, input_channels
 from gefu_sim.models.profiles import TrainProfile
 from gefu_sim.policies.specs import PolicySpec
 from gefu_sim.sensors.inputs import InputSpec
@@ -208,6 +209,11 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         arch = architecture_for(spec.strategy, spec.model)
         backbone = spec.backbone_for(profile)
         spec_in = input_spec(spec.strategy, cache, profile, backbone)
+        if spec_in.event_source not in ("counts", *cache.representations):
+            if ddp.active:
+                raise DataError(f"{cache_path}: add the {spec_in.event_source} representation before a distributed "
+                                f"run: `gefu-sim dataset build --representations {spec_in.event_source} ...`")
+            cache = open_with(cache_path, [spec_in.event_source], progress)
         frames = spec.sequence_frames
         size = spec_in.size or cache.crop
         train_all = cache.indices(TRAIN)
@@ -218,7 +224,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
             raise ValueError(f"batch size {batch} is not divisible by the {ddp.world} processes")
 
         torch.manual_seed(seed)
-        model = build_model(arch, backbone, imagenet_weights, input_size=size, frames=frames)
+        model = build_model(arch, backbone, imagenet_weights, input_size=size, frames=frames,
+                            in_channels=input_channels(arch, spec_in.channels))
         model = model.to(dev).to(memory_format=torch.channels_last)
         if ddp.active and dev.type == "cuda":
             model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)

@@ -18,6 +18,7 @@ from gefu_sim.conventions import highway_rad_from_wheel_deg, wheel_deg_from_high
 from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.errors import CheckpointError
 from gefu_sim.policies.specs import PolicySpec
+from gefu_sim.sensors.event_representations import RepresentationStream
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,7 @@ class EnvControl:
 class Policy:
     name = "policy"
     training_seed: int | None = None  # a trained model's seed (study rows pair by it); None: not trained
+    needs_events = False  # True: reads infos["events"] (the step's event list), which the env sends only then
 
     def check(self, control: EnvControl) -> None:
         """Raise a UserError if the policy cannot be fed exactly what it expects in this env."""
@@ -91,6 +93,9 @@ class GefuPolicy(Policy):
         self.name = name
         self.checkpoint = checkpoint
         self.model = GefuModel(checkpoint, strategy=strategy)
+        # the temporal representations are computed here from the step's events, exactly as the
+        # cache computes them from a recording's (gefu_sim.sensors.event_representations)
+        self.needs_events = self.model.spec.event_source != "counts"
 
     def steps_per_window(self, control: EnvControl) -> int:
         ratio = self.model.window_ms / control.step_ms
@@ -100,6 +105,11 @@ class GefuPolicy(Policy):
                 f"policy {self.name}: {self.checkpoint} was trained on {self.model.window_ms:g} ms event windows, "
                 f"which is not a whole number of this scenario's {control.step_ms:g} ms policy steps; retrain on a "
                 f"cache built with `--window {control.step_ms:g}ms` or set the scenario's policy_hz to match")
+        if k != 1 and self.needs_events:
+            raise CheckpointError(
+                f"policy {self.name}: its {self.model.spec.event_source} input covers {self.model.window_ms:g} ms, but "
+                f"this scenario's policy step is {control.step_ms:g} ms; a temporal representation is built per "
+                f"step: set the scenario's policy_hz to {1000 / self.model.window_ms:g}")
         return k
 
     def check(self, control: EnvControl) -> None:
@@ -116,10 +126,15 @@ class GefuPolicy(Policy):
         self._history: deque = deque(maxlen=self.steps_per_window(control))
         # Xu et al.'s FCN-LSTM reads the last K inputs: its recurrent state, one per env
         self._frames = [deque(maxlen=self.model.frames) for _ in range(n_envs)]
+        h, w = control.sensor_hw
+        self._streams = [RepresentationStream(self.model.spec.event_source, w, h, round(control.step_ms * 1000))
+                         for _ in range(n_envs)] if self.needs_events else []
 
     def clear(self, i: int) -> None:
-        """Forget env i's frame history (its episode restarted); the other envs keep theirs."""
+        """Forget env i's history (its episode restarted): frames, time surface; the other envs keep theirs."""
         self._frames[i].clear()
+        if self._streams:
+            self._streams[i].reset()
 
     def _sequence(self, i: int, x: np.ndarray) -> np.ndarray:
         """Env i's K latest inputs stacked along channels, oldest first; at an episode's start the
@@ -134,9 +149,16 @@ class GefuPolicy(Policy):
         self._history.append(np.asarray(dvs, np.uint16))
         return self._history[0] if len(self._history) == 1 else np.sum(self._history, axis=0, dtype=np.uint16)
 
+    def event_planes(self, obs: dict, infos: dict):
+        """Per env, what the model reads of the events: the window's counts, or the codes of its
+        representation computed from the step's event list (window = this step)."""
+        if not self.needs_events:
+            return self.window_counts(obs["dvs"])
+        return [stream.window(infos["events"][i], int(infos["t_us"][i])) for i, stream in enumerate(self._streams)]
+
     def act(self, obs, infos):
-        counts = self.window_counts(obs["dvs"])
-        x = np.stack([self.model.inputs(a, d) for a, d in zip(obs["aps"], counts)])
+        events = self.event_planes(obs, infos)
+        x = np.stack([self.model.inputs(a, d) for a, d in zip(obs["aps"], events)])
         if self.model.frames > 1:
             x = np.stack([self._sequence(i, xi) for i, xi in enumerate(x)])
         return self._commit(self.control.action_from_wheel_deg(self.model.predict_deg(x)))

@@ -9,6 +9,7 @@ from pathlib import Path
 from gefu_sim.config import ConfigError, from_table, load_toml, require
 from gefu_sim.models.backbones import BACKBONES
 from gefu_sim.paths import find_spec, shown_path, spec_names, workspace
+from gefu_sim.sensors.inputs import STRATEGIES
 
 TYPES = ("gefu", "expert", "straight", "sb3")
 MODELS = ("gefu", "mid", "late", "xu", "pilotnet")
@@ -20,7 +21,7 @@ class PolicySpec:
     type: str
     description: str
     model: str = "gefu"  # gefu (GEFU@1/@2 by strategy) | mid | late (fusion depths, dbl) | xu (FCN-LSTM, aps) | pilotnet
-    strategy: str = "cmb"  # aps | dvs | cmb | dbl | maqueda
+    strategy: str = "cmb"  # gefu_sim.sensors.inputs.STRATEGIES
     backbone: str = "profile"  # the profile's CNN | transformer (the profile's: vit_tiny, swin_t) | a backbone name
     frames: int = 4  # xu only: the K frames (policy steps, 50 ms apart) its LSTM reads
     profile: str = "quick"
@@ -36,8 +37,7 @@ class PolicySpec:
         require(self.backbone in ("profile", "transformer", *BACKBONES), "backbone", self.backbone,
                 f"profile, transformer or one of {', '.join(BACKBONES)}")
         require(isinstance(self.frames, int) and 1 <= self.frames <= 32, "frames", self.frames, "an integer in [1, 32]")
-        require(self.strategy in ("aps", "dvs", "cmb", "dbl", "maqueda"), "strategy", self.strategy,
-                "aps, dvs, cmb, dbl or maqueda")
+        require(self.strategy in STRATEGIES, "strategy", self.strategy, f"one of {', '.join(STRATEGIES)}")
         require(self.model != "pilotnet" or self.strategy == "aps", "strategy", self.strategy, "aps for PilotNet")
         require(self.obs in ("state", "aps", "dvs"), "obs", self.obs, "state, aps or dvs")
 

@@ -169,3 +169,78 @@ class TimeSurface:
             events, self.width, self.height, t_end_us, self.tau_us, last_t_us=self._last_t_us
         )
         return surface
+
+
+# ---------------------------------------------------------------------------------------------
+# Stored and model-side codes. The cache stores, and the closed loop computes, the same uint8
+# codes of a window's representation, so a model sees identical numbers in training and driving.
+#
+#   voxel         code = 128 + round(16·V), clipped to [0, 255]: 1/16 of an event's mass per
+#                 step, |V| ≤ 7.9 events per bin and pixel (a bin of the 3-sigma scale holds a
+#                 few); uint8 rather than int8 because OpenCV's warps (augmentation) take uint8.
+#   time_surface  code = round(255·S), S in [0, 1].
+#
+# A window is (t_start, t_end] in integer µs, as the emulator stamps events and the cache cuts
+# windows (an event at t_end belongs to the window ending there), except that a recording's
+# first window also holds the event at its very start (the reader starts windows at the first
+# event). The stream is given each window's own events, so it takes both ends: the voxel grid
+# over [t_start, t_end + 1) (its time axis stretched by 1 µs in 50 000, the same in the cache and
+# the closed loop), the time surface at t_end + 1.
+
+VOXEL_BINS = 5
+VOXEL_ZERO = 128
+VOXEL_STEPS_PER_EVENT = 16
+REPRESENTATIONS = {"voxel": VOXEL_BINS, "time_surface": 2}  # name → channels
+
+
+def encode_voxel(grid: np.ndarray) -> np.ndarray:
+    """float (B, H, W) voxel grid → uint8 codes (B, H, W)."""
+    code = np.rint(grid * VOXEL_STEPS_PER_EVENT) + VOXEL_ZERO
+    return np.clip(code, 0, 255).astype(np.uint8)
+
+
+def decode_voxel(code: np.ndarray) -> np.ndarray:
+    """uint8 codes → float32 voxel values (events of mass, ON − OFF)."""
+    return (code.astype(np.float32) - VOXEL_ZERO) * np.float32(1 / VOXEL_STEPS_PER_EVENT)
+
+
+def encode_time_surface(surface: np.ndarray) -> np.ndarray:
+    """float (2, H, W) time surface in [0, 1] → uint8 codes."""
+    return np.rint(np.clip(surface, 0.0, 1.0) * 255).astype(np.uint8)
+
+
+def decode_time_surface(code: np.ndarray) -> np.ndarray:
+    return code.astype(np.float32) * np.float32(1 / 255)
+
+
+class RepresentationStream:
+    """One event stream cut into consecutive windows of `window_us`, turned into uint8 codes of
+    one representation ("voxel" or "time_surface"): the cache builder and the closed-loop policy
+    both use it, so training and driving see the same numbers. reset() at a stream's start (a
+    recording, an episode): the time surface forgets every pixel; the voxel grid has no state.
+    """
+
+    def __init__(self, name: str, width: int, height: int, window_us: int, tau_us: float = DEFAULT_TAU_US) -> None:
+        if name not in REPRESENTATIONS:
+            raise ConfigError(f"unknown event representation {name!r}; choose one of {', '.join(REPRESENTATIONS)}")
+        if window_us <= 0:
+            raise ConfigError(f"representation window must be > 0 µs, got {window_us}")
+        self.name, self.width, self.height, self.window_us = name, width, height, int(window_us)
+        self._surface = TimeSurface(width, height, tau_us) if name == "time_surface" else None
+
+    @property
+    def channels(self) -> int:
+        return REPRESENTATIONS[self.name]
+
+    def reset(self) -> None:
+        if self._surface is not None:
+            self._surface.reset()
+
+    def window(self, events: np.ndarray, t_end_us: int) -> np.ndarray:
+        """The codes (C, H, W) uint8 of the window ending at t_end from its events (EVENT_DTYPE,
+        those of (t_end − window, t_end]; the voxel grid ignores any outside [t_end − window, t_end])."""
+        t_end = int(t_end_us)
+        if self._surface is None:
+            return encode_voxel(voxel_grid(events, self.width, self.height, t_end - self.window_us, t_end + 1,
+                                           VOXEL_BINS))
+        return encode_time_surface(self._surface.update(events, t_end + 1))

@@ -6,6 +6,16 @@ Strategies (channels of the float32 C×S×S tensor, values in [0, 1]):
   cmb      ON, OFF, grayscale                                   (GEFU@1 CMB)
   dbl      grayscale ×3  then  ON, OFF, zeros  (6 channels; the two backbones of GEFU@2)
   maqueda  0.5 + 0.5·(ON/sup − OFF/sup) ×3  (Maqueda et al. 2018, shifted from [−1, 1] to [0, 1])
+Temporal event representations (gefu_sim/sensors/event_representations.py), which keep the
+order of events inside the window:
+  dvs_voxel        5 voxel-grid bins, each 0.5 + 0.5·clip(V/s, −1, 1), s = (on_sup + off_sup)/2
+                   (5 channels: a bin holding the histogram's 3-sigma count of one polarity saturates)
+  cmb_voxel        the 5 voxel bins, grayscale                                          (6 channels, one backbone)
+  dvs_timesurface  ON surface, OFF surface, zeros (exponential decay, τ = 50 ms)
+
+The event argument of build_input is the strategy's EVENT_SOURCE: ON/OFF counts (2×H×W) for the
+histogram strategies, the stored uint8 codes of the voxel grid (5×H×W) or time surface (2×H×W)
+for the temporal ones.
 """
 
 from __future__ import annotations
@@ -20,9 +30,18 @@ import numpy as np
 
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.config import ConfigError
+from gefu_sim.sensors.event_representations import REPRESENTATIONS, decode_time_surface, decode_voxel
 
-STRATEGIES = ("aps", "dvs", "cmb", "dbl", "maqueda")
-Strategy = Literal["aps", "dvs", "cmb", "dbl", "maqueda"]
+STRATEGIES = ("aps", "dvs", "cmb", "dbl", "maqueda", "dvs_voxel", "cmb_voxel", "dvs_timesurface")
+Strategy = Literal["aps", "dvs", "cmb", "dbl", "maqueda", "dvs_voxel", "cmb_voxel", "dvs_timesurface"]
+# What a strategy reads of the events: "counts" (the window's histogram) or a representation
+EVENT_SOURCE = {"dvs_voxel": "voxel", "cmb_voxel": "voxel", "dvs_timesurface": "time_surface"}
+CHANNELS = {"dbl": 6, "dvs_voxel": REPRESENTATIONS["voxel"], "cmb_voxel": REPRESENTATIONS["voxel"] + 1}
+
+
+def event_source(strategy: str) -> str:
+    """"counts", "voxel" or "time_surface": the event data a strategy's inputs are built from."""
+    return EVENT_SOURCE.get(strategy, "counts")
 
 
 @dataclass(frozen=True)
@@ -96,7 +115,11 @@ class InputSpec:
 
     @property
     def channels(self) -> int:
-        return 6 if self.strategy == "dbl" else 3
+        return CHANNELS.get(self.strategy, 3)
+
+    @property
+    def event_source(self) -> str:
+        return event_source(self.strategy)
 
     @property
     def output_hw(self) -> tuple[int, int]:
@@ -123,23 +146,44 @@ def _resize(planes: np.ndarray, size: int) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def build_input(aps_u8: np.ndarray, event_counts: np.ndarray, scaling: EventScaling, spec: InputSpec) -> np.ndarray:
-    """One model input, float32 C×S×S in [0, 1], from an APS frame (H×W uint8) and
-    the window's event counts (2×H×W, ON then OFF)."""
-    gray = crop(aps_u8, spec.crop_height, spec.crop_width, spec.crop_anchor).astype(np.float32) * np.float32(1 / 255)
-    ev = crop(event_counts, spec.crop_height, spec.crop_width, spec.crop_anchor).astype(np.float32)
+def _temporal_planes(gray: np.ndarray, codes: np.ndarray, scaling: EventScaling, strategy: str) -> tuple:
+    if strategy == "dvs_timesurface":
+        ts = decode_time_surface(codes)
+        return ts[0], ts[1], np.zeros_like(gray)
+    s = np.float32(2.0 / (scaling.on_sup + scaling.off_sup))
+    bins = 0.5 + 0.5 * np.clip(decode_voxel(codes) * s, -1.0, 1.0)
+    return (*bins, gray) if strategy == "cmb_voxel" else tuple(bins)
+
+
+def _histogram_planes(gray: np.ndarray, counts: np.ndarray, scaling: EventScaling, strategy: str) -> tuple:
+    ev = counts.astype(np.float32)
     on = np.minimum(ev[0] * np.float32(1 / scaling.on_sup), 1.0)
     off = np.minimum(ev[1] * np.float32(1 / scaling.off_sup), 1.0)
+    if strategy == "maqueda":
+        diff = 0.5 + 0.5 * (on - off)
+        return diff, diff, diff
     zeros = np.zeros_like(gray)
-    planes = {
+    return {
         "aps": (gray, gray, gray),
         "dvs": (on, off, zeros),
         "cmb": (on, off, gray),
         "dbl": (gray, gray, gray, on, off, zeros),
-    }.get(spec.strategy)
-    if planes is None:  # maqueda
-        diff = 0.5 + 0.5 * (on - off)
-        planes = (diff, diff, diff)
+    }[strategy]
+
+
+def build_input(aps_u8: np.ndarray, events: np.ndarray, scaling: EventScaling, spec: InputSpec) -> np.ndarray:
+    """One model input, float32 C×S×S in [0, 1], from an APS frame (H×W uint8) and the window's
+    events as the strategy's EVENT_SOURCE reads them: ON/OFF counts (2×H×W, ON then OFF), or
+    the uint8 codes of its voxel grid (5×H×W) or time surface (2×H×W)."""
+    gray = crop(aps_u8, spec.crop_height, spec.crop_width, spec.crop_anchor).astype(np.float32) * np.float32(1 / 255)
+    ev = crop(events, spec.crop_height, spec.crop_width, spec.crop_anchor)
+    source = spec.event_source
+    if source == "counts":
+        planes = _histogram_planes(gray, ev, scaling, spec.strategy)
+    else:
+        if ev.shape[0] != REPRESENTATIONS[source]:
+            raise ValueError(f"{spec.strategy} reads {REPRESENTATIONS[source]} {source} planes, got {ev.shape[0]}")
+        planes = _temporal_planes(gray, ev, scaling, spec.strategy)
     out = np.stack(planes)
     if spec.size and out.shape[-2:] != (spec.size, spec.size):
         out = _resize(out, spec.size)
