@@ -64,7 +64,10 @@ def run(out_dir: Path, repeats: int = 1, n_envs: int = 2) -> list[dict]:
     expert = rows[0]["policy_steps_per_s"]
     for r in rows:
         r["vs_expert"] = r["policy_steps_per_s"] / expert
-    write_results("closed_loop", rows, out_dir, {"scenario": "day", "target": "GEFU@1 quick >= 20 policy steps/s",
+    write_results("closed_loop", rows, out_dir, {"scenario": "day",
+                                                 "targets": {"expert policy_steps_per_s": 120,
+                                                             "cmb policy_steps_per_s": 100,
+                                                             "dbl policy_steps_per_s": 80},
                                                  "note": "one env pool for all policies (started once, as in "
                                                          "a study); steps summed over the envs"})
     print_table(rows, ["policy", "weights", "envs", "policy_steps_per_s", "real_time_factor", "vs_expert"])
