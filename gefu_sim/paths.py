@@ -53,6 +53,25 @@ def find_spec(kind: str, name: str) -> Path | None:
     return None
 
 
+# What a spec of each kind is called in messages
+NOUNS = {"envs": "scenario", "policies": "policy", "studies": "study", "sweeps": "sweep"}
+
+
+def spec_path(kind: str, name_or_path: str | Path) -> Path:
+    """The file of a spec given by name (find_spec) or as a .toml path (taken as given: reading
+    it reports a missing file). An unknown name is one ConfigError listing the known ones."""
+    from gefu_sim.config import ConfigError
+
+    text = str(name_or_path)
+    if text.endswith(".toml"):
+        return Path(text)
+    path = find_spec(kind, text)
+    if path is None:
+        raise ConfigError(f"unknown {NOUNS[kind]} {text!r}; choose one of {', '.join(spec_names(kind))} "
+                          "or pass a .toml path")
+    return path
+
+
 def shown_path(path: Path) -> str:
     """How a spec file is named in messages: relative to the workspace when inside it,
     `<package>/<kind>/<file>` for a packaged one."""

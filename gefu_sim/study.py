@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gefu_sim.config import ConfigError, from_table, load_toml, require
-from gefu_sim.paths import find_spec, shown_path, spec_names
+from gefu_sim.paths import shown_path, spec_names, spec_path
 from gefu_sim.plans import ClosedLoopPlan
 
 # The study whose data and settings a profile's commands use when no study is named
@@ -100,10 +100,7 @@ def load_study(name_or_path: str | Path) -> StudyConfig:
     from gefu_sim.env.scenario import load_scenario
     from gefu_sim.policies.specs import load_policy_spec
 
-    text = str(name_or_path)
-    path = Path(text) if text.endswith(".toml") else find_spec("studies", text)
-    if path is None or not path.exists():
-        raise ConfigError(f"unknown study {text!r}; choose one of {', '.join(study_names())} or pass a .toml path")
+    path = spec_path("studies", name_or_path)
     shown = shown_path(path)
     table = dict(load_toml(path))
     for key in ("conditions", "tracks", "models", "baselines", "training_seeds", "single_seed_models", "sweeps"):

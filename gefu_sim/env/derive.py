@@ -16,8 +16,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from gefu_sim.config import ConfigError, load_toml
-from gefu_sim.env.scenario import Scenario, load_scenario, parse_scenario
-from gefu_sim.paths import find_spec
+from gefu_sim.env.scenario import Scenario, parse_scenario
+from gefu_sim.paths import spec_path
 
 TABLES = ("speed", "traffic", "road", "lighting", "camera", "dvs", "aps")
 
@@ -63,10 +63,7 @@ def require_numeric(sc: Scenario, key: str) -> None:
 
 def base_table(base: str | Path) -> tuple[dict, str]:
     """The raw TOML table of a scenario name or .toml path, and where it came from."""
-    text = str(base)
-    path = Path(text) if text.endswith(".toml") else find_spec("envs", text)
-    if path is None or not path.exists():
-        load_scenario(text)  # the one-line error that names the known scenarios
+    path = spec_path("envs", base)
     return load_toml(path), str(path)
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from gefu_sim.config import ConfigError, from_table, load_toml, require
-from gefu_sim.paths import find_spec, shown_path, spec_names
+from gefu_sim.paths import shown_path, spec_names, spec_path
 from gefu_sim.render.camera import CameraConfig
 from gefu_sim.render.lighting import LightingConfig
 from gefu_sim.sensors.aps import APSConfig
@@ -179,8 +179,5 @@ def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     """A Scenario from a name (./envs/NAME.toml, else the packaged one, e.g. "night") or a .toml path."""
     if isinstance(name_or_path, Scenario):
         return name_or_path
-    text = str(name_or_path)
-    path = Path(text) if text.endswith(".toml") else find_spec("envs", text)
-    if path is None:
-        raise ConfigError(f"unknown scenario {text!r}; choose one of {', '.join(scenario_names())} or pass a .toml path")
+    path = spec_path("envs", name_or_path)
     return parse_scenario(load_toml(path), shown_path(path))

@@ -6,9 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from gefu_sim.config import ConfigError, from_table, load_toml, require
+from gefu_sim.config import from_table, load_toml, require
 from gefu_sim.models.backbones import BACKBONES
-from gefu_sim.paths import find_spec, shown_path, spec_names, workspace
+from gefu_sim.paths import shown_path, spec_names, spec_path, workspace
 from gefu_sim.sensors.inputs import STRATEGIES
 
 TYPES = ("gefu", "expert", "straight", "sb3")
@@ -74,10 +74,7 @@ def policy_names() -> list[str]:
 
 
 def load_policy_spec(name_or_path: str | Path) -> PolicySpec:
-    text = str(name_or_path)
-    path = Path(text) if text.endswith(".toml") else find_spec("policies", text)
-    if path is None or not path.exists():
-        raise ConfigError(f"unknown policy {text!r}; choose one of {', '.join(policy_names())} or pass a .toml path")
+    path = spec_path("policies", name_or_path)
     shown = shown_path(path)
     table = load_toml(path)
     table.setdefault("name", path.stem)

@@ -31,7 +31,7 @@ from gefu_sim.config import ConfigError, from_table, load_toml, require
 from gefu_sim.env.derive import current_value, derive_scenario, require_numeric
 from gefu_sim.env.scenario import Scenario, load_scenario
 from gefu_sim.evaluation.verdicts import METRIC_RULES
-from gefu_sim.paths import find_spec, shown_path, spec_names
+from gefu_sim.paths import shown_path, spec_names, spec_path
 from gefu_sim.plans import ClosedLoopPlan
 
 CEILING, FLOOR = "expert", "straight"
@@ -167,10 +167,7 @@ def sweep_names() -> list[str]:
 def load_sweep(name_or_path: str | Path, **overrides) -> SweepConfig:
     """A named sweep (sweeps/<name>.toml, the workspace's first) or a .toml path, validated;
     `overrides` replace top-level fields (the CLI's --episodes etc. go through closed_loop)."""
-    text = str(name_or_path)
-    path = Path(text) if text.endswith(".toml") else find_spec("sweeps", text)
-    if path is None or not path.exists():
-        raise ConfigError(f"unknown sweep {text!r}; choose one of {', '.join(sweep_names())} or pass a .toml path")
+    path = spec_path("sweeps", name_or_path)
     shown = shown_path(path)
     table = dict(load_toml(path))
     if "log_range" in table:
