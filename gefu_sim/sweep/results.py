@@ -184,7 +184,10 @@ def plot_metric(cfg: SweepConfig, rows: list[dict], metric: str, path: Path) -> 
                             color=style["color"])
     if cfg.log_x:
         ax.set_xscale("log")
-    ax.set_xlabel(cfg.axis_label)
+    xs = [r["x"] for r in rows if r["policy"] == cfg.all_policies[0]]
+    if len(xs) > 1 and xs[0] > xs[-1]:
+        ax.invert_xaxis()  # values are given in the order of rising stress: it rises to the right
+    ax.set_xlabel(cfg.axis_label + ("  (stress rises →)" if len(xs) > 1 else ""))
     ax.set_ylabel(LABELS[metric])
     ax.set_title(f"{cfg.name}: {LABELS[metric]} ({cfg.closed_loop.episodes} episodes × {cfg.closed_loop.seconds:g} s "
                  "per point)" if metric != OPEN_METRIC else f"{cfg.name}: {LABELS[metric]}", fontsize=9)
