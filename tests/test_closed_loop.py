@@ -163,27 +163,34 @@ class _ExpertDrivenModelInputs(GefuPolicy):
         return super()._commit(self._expert)
 
 
-@pytest.mark.parametrize("strategy", ["cmb", "cmb_voxel", "dvs_timesurface"])
-def test_closed_loop_feeds_a_model_the_inputs_the_cache_holds_for_the_same_frame(tmp_path, strategy):
-    """Counts (cmb), and the temporal representations, which the policy computes from the step's
-    event list and the cache from the recording's event stream (the time surface carrying its
-    state from the start of each)."""
+@pytest.fixture(scope="module")
+def racetrack_cache(tmp_path_factory):
+    """A cache of one noise-free expert drive of the racetrack (seed 3, 6.4 s: one signal chunk),
+    in the closed loop's window, with both temporal representations. racetrack: a fixed track (the
+    country road's length follows the episode length, which the recorder and the closed loop set
+    differently). No DART noise: the expert drives both."""
     from gefu_sim.data.cache import build_cache, open_with
     from gefu_sim.data.collect import record_scenario
     from gefu_sim.data.protocol import ProtocolConfig
-    from gefu_sim.data.torch_dataset import CacheDataset
     from gefu_sim.env.scenario import load_scenario
+
+    d = tmp_path_factory.mktemp("racetrack")
+    step_ms = 1000.0 / load_scenario("racetrack").policy_hz
+    record_scenario("racetrack", 1.0, d / "rec.hdf5", seed=3, noise_std=0.0, progress=False)
+    build_cache([d / "rec.hdf5"], d / "cache.h5", ProtocolConfig(window_ms=step_ms, keep_fraction=1.0), progress=False)
+    return open_with(d / "cache.h5", ["voxel", "time_surface"], progress=False), step_ms
+
+
+@pytest.mark.parametrize("strategy", ["cmb", "cmb_voxel", "dvs_timesurface"])
+def test_closed_loop_feeds_a_model_the_inputs_the_cache_holds_for_the_same_frame(racetrack_cache, strategy):
+    """Counts (cmb), and the temporal representations, which the policy computes from the step's
+    event list and the cache from the recording's event stream (the time surface carrying its
+    state from the start of each)."""
+    from gefu_sim.data.torch_dataset import CacheDataset
     from gefu_sim.sensors.inputs import InputSpec
 
-    # racetrack: a fixed track (the country road's length follows the episode length, which the
-    # recorder and the closed loop set differently). No DART noise: the expert drives both.
-    sc = load_scenario("racetrack")
-    step_ms = 1000.0 / sc.policy_hz
-    record_scenario("racetrack", 1.0, tmp_path / "rec.hdf5", seed=3, noise_std=0.0, progress=False)  # 6.4 s, 1 chunk
-    build_cache([tmp_path / "rec.hdf5"], tmp_path / "cache.h5", ProtocolConfig(window_ms=step_ms, keep_fraction=1.0),
-                progress=False)
+    cache, step_ms = racetrack_cache
     spec = InputSpec(strategy)  # both sensors
-    cache = open_with(tmp_path / "cache.h5", [spec.event_source], progress=False)
     dataset = CacheDataset(cache, np.arange(len(cache)), spec)
     policy = _ExpertDrivenModelInputs(spec, cache.event_scaling, step_ms)
     rows = evaluate_closed_loop(policy, ["racetrack"], episodes=1, seed=3, seconds=2.0, n_envs=1, out_dir=None,
