@@ -20,6 +20,7 @@ from gefu_sim.env.scenario import load_scenario
 from gefu_sim.evaluation.claims import POOLED, POOLED_PAIRS
 from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
 from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
+from gefu_sim.evaluation.open_loop import write_table_ii
 from gefu_sim.evaluation.verdicts import metric_rule
 from gefu_sim.models.checkpoint import git_commit
 from gefu_sim.models.profiles import get_profile
@@ -179,7 +180,7 @@ def _setup(study: StudyConfig, cache: Cache, results) -> list[str]:
 
 def _open_loop(study: StudyConfig, ol, cache: Cache, open_dir: Path) -> list[str]:
     lines = ["## Open loop (Table II analogue, test split)", "",
-             (open_dir / "table_ii.md").read_text().split("\n", 2)[2].strip(), "",
+             write_table_ii(open_dir).read_text().split("\n", 2)[2].strip(), "",
              "Per condition, RMSE in degrees:", "",
              "| policy | " + " | ".join(cache.conditions) + " |", "|---|" + "---|" * len(cache.conditions)]
     for p in study.models:

@@ -36,12 +36,15 @@ def study(tmp_path):
     open_dir = tmp_path / "open_loop" / "sim_quick"
     open_dir.mkdir(parents=True)
     with open(open_dir / "metrics.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, ["policy", "condition", "rmse_deg", "eva"])
+        w = csv.DictWriter(fh, ["policy", "strategy", "model", "condition", "rmse_deg", "rmse_deg_lo", "rmse_deg_hi", "eva",
+                                "eva_lo", "eva_hi", "direction_acc"])
         w.writeheader()
         for p, r in RMSE.items():
             for j, cond in enumerate(("all", "night", "stop_and_go")):
-                w.writerow({"policy": p, "condition": cond, "rmse_deg": r + j, "eva": 1 - (r + j) / 100})
-    (open_dir / "table_ii.md").write_text("# Table II\n\n| policy | RMSE |\n")
+                rmse, eva = r + j, 1 - (r + j) / 100
+                w.writerow({"policy": p, "strategy": p, "model": "gefu", "condition": cond, "rmse_deg": rmse,
+                            "rmse_deg_lo": rmse - 0.5, "rmse_deg_hi": rmse + 0.5, "eva": eva, "eva_lo": eva - 0.01,
+                            "eva_hi": eva + 0.01, "direction_acc": 0.9})
     (tmp_path / "closed_loop").mkdir()
     (tmp_path / "closed_loop" / "compare.md").write_text("# Compare\n\nintro\n\n| policy | autonomy |\n")
     shift = {"night": 1, "stop_and_go": 2}  # as in the open-loop rows above
@@ -201,10 +204,12 @@ def test_the_sweeps_section_answers_rq2_from_the_summaries(study):
 
 def test_the_open_loop_section_shows_the_spread_over_training_seeds(study):
     cache, open_dir, results, clock, root = study
+    with open(open_dir / "metrics.csv") as fh:
+        first = next(csv.DictReader(fh))  # aps, all
     with open(open_dir / "metrics.csv", "a", newline="") as fh:
-        w = csv.DictWriter(fh, ["policy", "condition", "rmse_deg", "eva"])
+        w = csv.DictWriter(fh, list(first))
         for k, r in ((1, 32.0), (2, 34.0)):
-            w.writerow({"policy": f"aps_seed{k}", "condition": "all", "rmse_deg": r, "eva": 0.5})
+            w.writerow({**first, "policy": f"aps_seed{k}", "rmse_deg": r, "eva": 0.5})
     path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
                         "test machine", root, ["abc123"])
     assert "| aps | 0, 1, 2 | 30.0, 32.0, 34.0 | 32.0 ± 2.0 |" in path.read_text()

@@ -37,15 +37,22 @@ PAPER_TABLE_II = [
     ("GEFU@2 DBL", "two ResNets, fused at pooling", 0.76, 2.45),
 ]
 INPUT_NAMES = {"aps": "grayscale ×3", "dvs": "ON, OFF, zeros", "cmb": "ON, OFF, grayscale",
-               "dbl": "grayscale ×3 + ON, OFF, zeros", "maqueda": "(ON − OFF) ×3"}
+               "dbl": "grayscale ×3 + ON, OFF, zeros", "maqueda": "(ON − OFF) ×3",
+               "dvs_voxel": "voxel grid, 5 bins", "cmb_voxel": "voxel grid (5 bins) + grayscale",
+               "dvs_timesurface": "ON, OFF time surfaces, zeros"}
+MODEL_NAMES = {"pilotnet": "PilotNet", "xu": "Xu et al. FCN-LSTM", "mid": "GEFU mid fusion (layer2)",
+               "late": "GEFU late fusion (gated)"}
 
 
-def approach_name(policy: str, strategy: str, model: str) -> str:
-    if model == "pilotnet":
-        return "PilotNet (ours)"
-    if strategy == "maqueda":
-        return "Maqueda et al. ON−OFF (ours)"
-    return f"{'GEFU@2' if strategy == 'dbl' else 'GEFU@1'} {strategy.upper()} (ours)"
+def approach_name(strategy: str, model: str, backbone: str = "") -> str:
+    """The Table II row's name of a (strategy, model) pair; a Transformer backbone is named."""
+    if model in MODEL_NAMES:
+        name = MODEL_NAMES[model]
+    elif strategy == "maqueda":
+        name = "Maqueda et al. ON−OFF"
+    else:
+        name = f"{'GEFU@2' if strategy == 'dbl' else 'GEFU@1'} {strategy.upper()}"
+    return name + (f", {backbone}" if backbone.startswith(("vit", "swin")) else "") + " (ours)"
 
 
 def resolve_data(data: str | Path, window_ms: float, cache_dir: Path = Path("data/cache")) -> Path:
@@ -150,26 +157,34 @@ def _write_metrics(out: Path, results: dict, models: dict) -> None:
     for name, groups in results.items():
         spec = models[name][0]
         for g, m in groups.items():
-            rows[(name, g)] = {"policy": name, "strategy": spec.strategy, "model": spec.model, "condition": g, "n": m["n"],
+            rows[(name, g)] = {"policy": name, "strategy": spec.strategy, "model": spec.model,
+                               "backbone": models[name][1].meta.get("backbone", ""), "condition": g, "n": m["n"],
                                **{f"{k}{suffix}": f"{v[i]:.4f}" for k, v in m.items() if k != "n"
                                   for i, suffix in ((0, ""), (1, "_lo"), (2, "_hi"))}}
-    header = ["policy", "strategy", "model", "condition", "n", "rmse_deg", "rmse_deg_lo", "rmse_deg_hi", "eva", "eva_lo",
-              "eva_hi", "direction_acc", "direction_acc_lo", "direction_acc_hi"]
+    header = ["policy", "strategy", "model", "backbone", "condition", "n", "rmse_deg", "rmse_deg_lo", "rmse_deg_hi",
+              "eva", "eva_lo", "eva_hi", "direction_acc", "direction_acc_lo", "direction_acc_hi"]
     ordered = sorted(rows.values(), key=lambda r: (r["policy"], r["condition"]))
     _write_csv(path, header, [[r.get(h, "") for h in header] for r in ordered])
+    write_table_ii(out)
+
+
+def write_table_ii(out: Path) -> Path:
+    """table_ii.md from out/metrics.csv: the paper's Table II, then one row per scored policy and
+    training seed (whole test split)."""
+    with open(out / "metrics.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["condition"] == "all"]
     lines = [f"# Open-loop results on `{out.name}` (test split)", "",
-             "| approach | input | EVA | RMSE (deg) | direction acc. | source |", "|---|---|---|---|---|---|"]
+             "| approach | policy | input | EVA | RMSE (deg) | direction acc. | source |", "|---|---|---|---|---|---|---|"]
     for approach, inp, eva, rmse in PAPER_TABLE_II:
-        lines.append(f"| {approach} | {inp} | {eva:.2f} | {rmse:.2f} | | reported in the paper, on DDD17 |")
-    for r in sorted(rows.values(), key=lambda r: r["policy"]):
-        if r["condition"] != "all":
-            continue
-        label = approach_name(r["policy"], r["strategy"], r["model"])
-        lines.append(f"| {label} | {INPUT_NAMES.get(r['strategy'], r['strategy'])} | {float(r['eva']):.2f} "
+        lines.append(f"| {approach} | | {inp} | {eva:.2f} | {rmse:.2f} | | reported in the paper, on DDD17 |")
+    for r in sorted(rows, key=lambda r: r["policy"]):
+        label = approach_name(r["strategy"], r["model"], r.get("backbone", ""))
+        lines.append(f"| {label} | {r['policy']} | {INPUT_NAMES.get(r['strategy'], r['strategy'])} | {float(r['eva']):.2f} "
                      f"[{float(r['eva_lo']):.2f}, {float(r['eva_hi']):.2f}] | {float(r['rmse_deg']):.2f} "
                      f"[{float(r['rmse_deg_lo']):.2f}, {float(r['rmse_deg_hi']):.2f}] | {float(r['direction_acc']):.2f} | "
                      f"gefu-sim, measured on {out.name} |")
     lines += ["", "Brackets: bootstrap 95 % intervals. Per-condition rows are in metrics.csv. The paper's numbers are "
               "DDD17 results copied from its Table II for orientation; ours come from this repository's code on the data "
-              "named above, so the two are not directly comparable."]
+              "named above, so the two are not directly comparable. `_seed<k>`: the same model trained with seed k."]
     atomic_write_text(out / "table_ii.md", "\n".join(lines) + "\n")
+    return out / "table_ii.md"
