@@ -104,9 +104,8 @@ def _summary(study: StudyConfig, ol, results, cache: Cache, rho_off: float, n_pa
             f"the zero-steering policy {_cl_mean(study, results, 'straight', 'autonomy_pct'):.0f} % / "
             f"{_cl_mean(study, results, 'straight', 'mean_abs_offset_m'):.2f} m" if "straight" in results else ""]
     return ["## Summary", "",
-            f"We trained {len(models)} steering regressors — GEFU@1 on grayscale frames (APS), on event frames (DVS) "
-            "and on both in one image (CMB), GEFU@2 with one backbone per input fused at pooling (DBL), Maqueda et "
-            f"al.'s event model and PilotNet — on {_minutes(cache):.2g} minutes of simulated DAVIS346 driving in "
+            f"We trained {len(models)} steering regressors — " + _model_list(models) + " — on "
+            f"{_minutes(cache):.2g} minutes of simulated DAVIS346 driving in "
             f"{len(cache.conditions)} conditions, and scored each twice: open loop on held-out frames, as the paper "
             "does, and closed loop, steering a highway-env car along roads no model saw in training. "
             f"Open loop, {best_ol.upper()} has the lowest RMSE ({float(ol[(best_ol, 'all')]['rmse_deg']):.1f}°, EVA "
@@ -141,6 +140,22 @@ def headline_table(study: StudyConfig, ol, results) -> list[str]:
 REFERENCES = {"expert": "the expert (privileged state)", "straight": "a zero-steering policy",
               "sb3_ppo_state": "stable-baselines3 PPO on the privileged state",
               "sb3_ppo_dvs": "stable-baselines3 PPO on DVS frames"}
+
+
+# How the summary names each trained model, in the study's order
+MODEL_PHRASES = {"aps": "GEFU@1 on grayscale frames (APS)", "dvs": "on event frames (DVS)",
+                 "cmb": "on both in one image (CMB)", "dbl": "GEFU@2 with one backbone per input fused at pooling (DBL)",
+                 "maqueda": "Maqueda et al.'s event model", "pilotnet": "PilotNet",
+                 "xu": "Xu et al.'s FCN-LSTM (xu)", "mid": "fusion at mid depth (mid)",
+                 "late": "gated late fusion (late)", "cmb_vit": "CMB on a small Vision Transformer (cmb_vit)",
+                 "dvs_voxel": "a 5-bin voxel grid (dvs_voxel)", "cmb_voxel": "voxel grid plus grayscale (cmb_voxel)",
+                 "dvs_timesurface": "time surfaces (dvs_timesurface)"}
+
+
+def _model_list(models: list[str]) -> str:
+    """'A, B, C and D' over the models' phrases (a model without one goes by its name)."""
+    phrases = [MODEL_PHRASES.get(m, m) for m in models]
+    return phrases[0] if len(phrases) == 1 else ", ".join(phrases[:-1]) + " and " + phrases[-1]
 
 
 def _setup(study: StudyConfig, cache: Cache, results) -> list[str]:
