@@ -413,15 +413,18 @@ def _differences(study: StudyConfig, ol, cache: Cache) -> list[str]:
 
 
 def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], seconds_taken: float,
-                  commits: list[str]) -> list[str]:
+                  commits: list[str], n_sweeps: int = 0) -> list[str]:
     total = sum(stage_seconds.values())
     group = lambda prefix: sum(v for k, v in stage_seconds.items() if k.startswith(prefix)) / 60  # noqa: E731
+    # a sweep's episodes driven by `gefu-sim sweep` before the study ran are in its store, not its clock
+    sweeps = (f"sweeps {group('sweep'):.0f}" if group("sweep") or not n_sweeps else
+              "sweeps not timed here (driven by `gefu-sim sweep` before this study ran)")
     return ["## Reproduction", "",
             f"Command: `{command}` (or `make reproduce`, which also sets up `.venv`)  ",
             "Results produced by commit " + ", ".join(f"`{c}`" for c in commits) + f"; report written by `{git_commit()}`  ",
             f"Machine: {machine}  ",
             f"Compute time of the study: {total / 60:.0f} min — data {group('data'):.0f}, training {group('train'):.0f}, "
-            f"open loop {group('open loop'):.0f}, closed loop {group('closed loop'):.0f}, sweeps {group('sweep'):.0f} (each "
+            f"open loop {group('open loop'):.0f}, closed loop {group('closed loop'):.0f}, {sweeps} (each "
             "stage timed when it ran; "
             f"per stage in `timings.json`). This invocation: {seconds_taken / 60:.1f} min.", "",
             "Each stage is cached by a fingerprint of its inputs, so rerunning the command redoes only what changed.", ""]
@@ -553,7 +556,7 @@ def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: 
     lines += _claims(claims)
     lines += _sweeps(sweeps)
     lines += _differences(study, ol, cache)
-    lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits)
+    lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits, len(study.sweeps))
     lines += ["## Index", "",
               f"- Open loop: `open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, predictions_*.csv, fig2_sequence.png, "
               "fig3_wrong_direction.png)",
