@@ -20,8 +20,8 @@ from torch import nn
 
 from gefu_sim.config import ConfigError
 from gefu_sim.models.backbones import BACKBONES, ResNetStem, ResNetTail, input_size_for, trunk
+from gefu_sim.sensors.inputs import EVENT_SOURCE
 
-TEMPORAL = ("dvs_voxel", "cmb_voxel", "dvs_timesurface")  # gefu_sim.sensors.inputs.EVENT_SOURCE
 ARCHITECTURES = ("gefu1", "gefu2", "mid", "late", "xu", "pilotnet")
 HEAD_UNITS = 1024
 GATE_UNITS = 64
@@ -170,7 +170,7 @@ def input_channels(architecture: str, spec_channels: int) -> int:
 
 def architecture_for(strategy: str, model: str = "gefu") -> str:
     """The network a policy's (model, input strategy) pair needs."""
-    if model != "gefu" and strategy in TEMPORAL:
+    if model != "gefu" and strategy in EVENT_SOURCE:  # the temporal event inputs
         raise ConfigError(f"the {strategy} input feeds a GEFU@1 network (model gefu), not {model!r}")
     if model == "pilotnet":
         if strategy != "aps":
