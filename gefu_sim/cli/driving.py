@@ -81,8 +81,9 @@ def _cmd_policies(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
+        width = max(len(r["name"]) for r in rows) + 1
         for r in rows:
-            print(f"{r['name']:<14} {r['type']:<9} trained: {r['trained']:<4} {r['description']}")
+            print(f"{r['name']:<{width}} {r['type']:<9} trained: {r['trained']:<4} {r['description']}")
     return 0
 
 
