@@ -19,6 +19,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from gefu_sim.config import ConfigError
+
 SPEC_KINDS = {"envs": "gefu_sim.specs_envs", "policies": "gefu_sim.specs_policies", "studies": "gefu_sim.specs_studies",
               "sweeps": "gefu_sim.specs_sweeps"}
 
@@ -60,8 +62,6 @@ NOUNS = {"envs": "scenario", "policies": "policy", "studies": "study", "sweeps":
 def spec_path(kind: str, name_or_path: str | Path) -> Path:
     """The file of a spec given by name (find_spec) or as a .toml path (taken as given: reading
     it reports a missing file). An unknown name is one ConfigError listing the known ones."""
-    from gefu_sim.config import ConfigError
-
     text = str(name_or_path)
     if text.endswith(".toml"):
         return Path(text)

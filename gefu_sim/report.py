@@ -213,8 +213,11 @@ def _gates(open_dir: Path, conditions: list[str]) -> list[str]:
     lines = []
     for path in sorted(open_dir.glob("predictions_*.csv")):
         with path.open() as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows or "gate_aps" not in rows[0]:
+            reader = csv.DictReader(fh)
+            if "gate_aps" not in (reader.fieldnames or ()):  # only gated models log one: skip the rest unread
+                continue
+            rows = list(reader)
+        if not rows:
             continue
         gate = np.array([float(r["gate_aps"]) for r in rows])
         cond = np.array([r["condition"] for r in rows])

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from gefu_sim.bench.common import median_seconds, print_table, write_results
-from gefu_sim.models.networks import build_model, count_parameters
+from gefu_sim.models.networks import build_model, count_parameters, input_channels
 from gefu_sim.models.train import cpu_has_bf16_matmul
 
 CASES = [  # (model, architecture, backbone, input side, profile, input channels)
@@ -28,8 +28,8 @@ CASES = [  # (model, architecture, backbone, input side, profile, input channels
 
 
 def _model(arch: str, backbone: str, side: int, channels: int) -> torch.nn.Module:
-    """The network; GEFU@1 reads all its channels, the others split theirs into 3-channel images."""
-    return build_model(arch, backbone, input_size=side, in_channels=channels if arch == "gefu1" else 3)
+    """The network for `channels` input channels (networks.input_channels: only GEFU@1 widens)."""
+    return build_model(arch, backbone, input_size=side, in_channels=input_channels(arch, channels))
 
 
 def measure(arch: str, backbone: str, side: int, channels: int, bf16: bool, repeats: int, device: torch.device) -> dict:
