@@ -50,3 +50,8 @@ def mps_from_kmh(speed_kmh: float) -> float:
 def wrap_angle(angle_rad: float) -> float:
     """Wrap to (−π, π]."""
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+
+# The closed loop's env pool: 8 envs (in one process per core) step together, so a learned policy
+# acts on batches of 8, where a quick-profile ResNet-18 costs 1.7 ms per input against 6.5 ms at
+# batch 1 (bf16 weights, one thread; gefu_sim/policies/gefu_model.py).
+DEFAULT_ENVS = 8

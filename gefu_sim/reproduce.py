@@ -23,6 +23,7 @@ from pathlib import Path
 
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.config import ConfigError, load_json
+from gefu_sim.conventions import DEFAULT_ENVS
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
@@ -95,7 +96,7 @@ def machine_line() -> str:
 
 
 def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None:
-    from gefu_sim.models.train import train_policy
+    from gefu_sim.models.train import VALIDATION, train_policy
     from gefu_sim.policies.sb3_train import train_baseline
 
     profile_name = study.profile
@@ -105,10 +106,10 @@ def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None
         for seed in study.seeds_of(name):
             path = spec.checkpoint_path(profile_name, training_seed=seed)
             label = seed_name(name, seed)
-            # The study also retrains when the profile's definition changed since.
+            # The study also retrains when the profile's definition or the validation rule changed since.
             meta = read_meta(path) if path.exists() else {}
-            if meta and checkpoint_staleness(spec, profile_name, seed) is None \
-                    and meta.get("profile") == profile.to_dict() and meta.get("seed") == seed:
+            if meta and checkpoint_staleness(spec, profile_name, seed) is None and meta.get("seed") == seed \
+                    and meta.get("profile") == profile.to_dict() and meta.get("validation") == VALIDATION:
                 _log(f"train {label}: up to date ({path.name})")
                 continue
             _log(f"train {label} ({profile_name}, seed {seed})")
@@ -150,7 +151,8 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
-def closed_loop_stage(study: StudyConfig, clock: StageClock, backend: str = "local", n_envs: int = 2) -> dict[str, dict]:
+def closed_loop_stage(study: StudyConfig, clock: StageClock, backend: str = "local",
+                      n_envs: int = DEFAULT_ENVS) -> dict[str, dict]:
     """Every policy over every condition; episodes already in the per-episode store are skipped
     (an interrupted study resumes there), and one env pool serves all policies."""
     from gefu_sim.evaluation.pool import EnvPool

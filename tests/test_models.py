@@ -250,3 +250,25 @@ def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path):
     missing.write_text(f'type = "gefu"\ndescription = "t"\ncheckpoint = "{tmp_path}/none.safetensors"\n')
     r = run("evaluate-offline", "--policy", str(missing), "--data", str(tiny_cache))
     assert r.returncode == 2 and "checkpoint" in r.stderr and "gefu-sim train" in r.stderr
+
+
+def test_validation_is_the_last_fifth_of_each_training_stretch():
+    """A recording split by the protocol validates on [32, 40) s of each minute; one recorded
+    wholly for training on the last 20 % of each sequence, a short last one included."""
+    from types import SimpleNamespace
+
+    from gefu_sim.data.protocol import TEST, TRAIN, ProtocolConfig
+    from gefu_sim.models.train import validation_mask
+
+    t = np.arange(0.0, 90.0, 0.5)
+    mixed_split = np.where(np.mod(t, 60.0) < 40.0, TRAIN, TEST)
+    cache = SimpleNamespace(protocol=ProtocolConfig(), t_s=np.concatenate([t, t]),
+                            recording=np.repeat([0, 1], len(t)),
+                            split=np.concatenate([mixed_split, np.full(len(t), TRAIN)]).astype(np.uint8))
+    idx = np.flatnonzero(cache.split == TRAIN)
+    val = validation_mask(cache, idx)
+    t_val, rec_val = cache.t_s[idx][val], cache.recording[idx][val]
+    phase = np.mod(t_val[rec_val == 0], 60.0)
+    assert phase.min() == 32.0 and phase.max() == 39.5
+    whole = t_val[rec_val == 1]
+    assert np.array_equal(whole, np.concatenate([np.arange(48.0, 60.0, 0.5), np.arange(84.0, 90.0, 0.5)]))

@@ -4,21 +4,30 @@ episodes."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from gefu_sim.env.scenario import load_scenario
 from gefu_sim.evaluation import pool as pool_mod
-from gefu_sim.evaluation.pool import EnvPool, inference_threads
-from gefu_sim.evaluation.rollout import rollout
+from gefu_sim.evaluation.pool import EnvPool, inference_threads, usable_cores
+from gefu_sim.evaluation.rollout import rollout, rollout_jobs
 from gefu_sim.policies.base import ExpertPolicy, StraightPolicy
 
 
-def test_inference_threads_come_from_the_cpu_affinity_not_the_core_count(monkeypatch):
+def test_inference_threads_and_workers_come_from_the_cpu_affinity_not_the_core_count(monkeypatch):
     monkeypatch.setattr(pool_mod.os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
     monkeypatch.setattr(pool_mod.os, "cpu_count", lambda: 64)
-    assert inference_threads(1) == 3  # one env in this process: all allowed cores
-    assert inference_threads(2) == 2  # two env processes beside: what they leave, plus one
-    assert inference_threads(8) == 1  # never fewer than one
+    # the envs wait in lockstep while the policy acts: inference gets every allowed core
+    assert inference_threads(1) == inference_threads(8) == 3
+    assert usable_cores() == 3
+
+
+def test_envs_spread_over_the_worker_processes_round_robin():
+    """8 envs in 2 processes: env i in process i mod 2, so a round of 2 envs uses both."""
+    with EnvPool(8, workers=2) as pool:
+        assert len(pool._procs) == 2
+        assert [pool._where(i) for i in range(4)] == [(0, 0), (1, 0), (0, 1), (1, 1)]
 
 
 class _CountingPool(EnvPool):
@@ -29,16 +38,16 @@ class _CountingPool(EnvPool):
         self.resets, self.steps, self.topdowns = [], 0, 0
 
     def reset(self, scenario, seeds, seconds, events=False):
-        self.resets.append((scenario.name, tuple(seeds)))
+        self.resets.append((scenario[0].name, tuple(seeds)))
         return super().reset(scenario, seeds, seconds, events)
 
     def step(self, actions):
         self.steps += 1
         return super().step(actions)
 
-    def topdown_image(self):
+    def topdown_image(self, i=0):
         self.topdowns += 1
-        return super().topdown_image()
+        return super().topdown_image(i)
 
 
 def test_one_pool_serves_every_policy_and_scenario_and_films_only_when_asked():
@@ -79,3 +88,39 @@ def test_the_last_round_steps_only_the_envs_it_needs():
     resets = [n for cmd, n in calls if cmd == "reset"]
     assert resets == [2, 1]
     assert np.all([n <= 1 for cmd, n in calls[calls.index(("reset", 1)):] if cmd == "step"])
+
+
+def test_a_round_mixes_scenarios_the_policy_sees_alike_and_films_only_the_filmed_episodes():
+    """day and night share the car and the camera: one round of 2 envs drives (day, 1) and
+    (night, 2) together, then (day, 3) alone; each row equals the same episode driven alone in
+    this process, and only the two filmed episodes draw top-down views."""
+    day, night = load_scenario("day"), load_scenario("night")
+    jobs = [(day, 1), (night, 2), (day, 3)]
+    with EnvPool(1) as alone:
+        expected = [row for sc, seed in jobs for row in rollout_jobs(ExpertPolicy(), [(sc, seed)], 0.25, alone)]
+    with EnvPool(2) as pool:
+        calls, topdowns = [], []
+        real_call, real_topdown = pool._call, pool.topdown_image
+        pool._call = lambda cmd, args: calls.append((cmd, len(args))) or real_call(cmd, args)
+        pool.topdown_image = lambda i=0: topdowns.append(i) or real_topdown(i)
+        films = {("night", 2): [], ("day", 3): []}
+        rows = list(rollout_jobs(ExpertPolicy(), jobs, 0.25, pool, films))
+    assert [n for cmd, n in calls if cmd == "reset"] == [2, 1]
+    assert [(r["scenario"], r["seed"]) for r in rows] == [("day", 1), ("night", 2), ("day", 3)]
+    assert json.dumps(rows, sort_keys=True) == json.dumps(expected, sort_keys=True)  # NaN-safe, bit for bit
+    assert [len(f) for f in films.values()] == [5, 5]  # 0.25 s at 20 Hz
+    assert topdowns == [1] * 5 + [0] * 5  # night ran in env 1 of the first round, day 3 in env 0 of the second
+
+
+def test_a_learned_policys_batched_rows_repeat_bit_for_bit(tmp_path):
+    """The same jobs on a pool of the same size give the same rows: the batch, its size and its
+    precision (bf16 weights from batch 2 where the CPU has bf16) are the same each time."""
+    from gefu_sim.bench.closed_loop import _gefu_policy
+
+    policy, _ = _gefu_policy("cmb", tmp_path)
+    jobs = [(load_scenario("day"), 5), (load_scenario("fog"), 6)]
+    with EnvPool(2) as pool:
+        first = list(rollout_jobs(policy, jobs, 0.5, pool))
+        again = list(rollout_jobs(policy, jobs, 0.5, pool))
+    assert json.dumps(first, sort_keys=True) == json.dumps(again, sort_keys=True)
+    assert first[0]["steering_smoothness_deg_per_s"] > 0  # the model steered: the rows are its own

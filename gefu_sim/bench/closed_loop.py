@@ -1,5 +1,7 @@
-"""Closed-loop benchmark: policy steps per second (summed over vectorised environments, with
-batched inference) per policy, next to the expert's in the same run (2 cores, 2 envs).
+"""Closed-loop benchmark: policy steps per second (summed over the envs of a pool, one batched
+inference per step) per policy, next to the expert's in the same run, for the runner's pool (8
+envs in one process per core) and beside it the previous default of 2 envs, one per process;
+medians over interleaved repeats (the machines here are noisy).
 
 GEFU policies are timed with their quick-profile architecture; where no trained checkpoint
 exists, a freshly initialised one of the same architecture stands in (the timing does not
@@ -8,6 +10,7 @@ depend on the weights).
 
 from __future__ import annotations
 
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -22,7 +25,8 @@ from gefu_sim.models.profiles import get_profile
 from gefu_sim.policies.base import ExpertPolicy, GefuPolicy, StraightPolicy
 from gefu_sim.policies.specs import load_policy_spec
 
-SECONDS = 10.0
+SECONDS = 5.0
+BASELINE_ENVS = 2  # the closed loop's pool before issue 12's batching: 2 envs, one per process
 
 
 def _gefu_policy(name: str, tmp: Path) -> tuple[GefuPolicy, str]:
@@ -43,32 +47,55 @@ def _gefu_policy(name: str, tmp: Path) -> tuple[GefuPolicy, str]:
     return GefuPolicy(name, path, spec.strategy), "untrained stand-in"
 
 
-def run(out_dir: Path, repeats: int = 1, n_envs: int = 2) -> list[dict]:
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
+def _steps_per_s(policy, sc, pool: EnvPool) -> float:
+    t0 = time.perf_counter()
+    list(rollout(policy, sc, list(range(100, 100 + pool.n)), SECONDS, pool))
+    return pool.n * SECONDS * sc.policy_hz / (time.perf_counter() - t0)
+
+
+def run(out_dir: Path, repeats: int = 3, n_envs: int = 8) -> list[dict]:
+    import torch
+
+    day = load_scenario("day")
+    sizes = [n_envs, BASELINE_ENVS] if n_envs != BASELINE_ENVS else [n_envs]
+    with tempfile.TemporaryDirectory() as tmp, \
+            EnvPool(sizes[0], intervention_offset_m=INTERVENTION_OFFSET_M) as big, \
+            EnvPool(sizes[-1], intervention_offset_m=INTERVENTION_OFFSET_M) as small:
         policies = [(ExpertPolicy(), "privileged"), (StraightPolicy(), "constant")]
         policies += [_gefu_policy(n, Path(tmp)) for n in ("cmb", "dbl")]
-        day = load_scenario("day")
-        import torch
-
+        pools = [big, small][: len(sizes)]
+        threads = torch.get_num_threads()
         torch.set_num_threads(inference_threads(n_envs))
-        with EnvPool(n_envs, intervention_offset_m=INTERVENTION_OFFSET_M) as pool:  # started once, as in a study
-            list(rollout(ExpertPolicy(), day, list(range(n_envs)), 1.0, pool))  # warm-up: workers import and build
-            for policy, kind in policies:
-                t0 = time.perf_counter()
-                list(rollout(policy, day, list(range(n_envs)), SECONDS, pool))
-                dt = time.perf_counter() - t0
-                steps = n_envs * SECONDS * day.policy_hz
-                rows.append({"policy": policy.name, "weights": kind, "envs": n_envs, "steps": int(steps), "seconds": dt,
-                             "policy_steps_per_s": steps / dt, "real_time_factor": steps / dt / day.policy_hz})
-    expert = rows[0]["policy_steps_per_s"]
+        try:
+            for pool in pools:  # started once, as in a study; the workers import and build first
+                list(rollout(ExpertPolicy(), day, list(range(pool.n)), 1.0, pool))
+            samples = {(p.name, pool.n): [] for p, _ in policies for pool in pools}
+            for _ in range(repeats):  # interleaved, so that a slow spell of the machine hits every row
+                for pool in pools:
+                    for policy, _ in policies:
+                        samples[(policy.name, pool.n)].append(_steps_per_s(policy, day, pool))
+        finally:
+            torch.set_num_threads(threads)
+    rows = []
+    for pool in pools:
+        for policy, kind in policies:
+            values = samples[(policy.name, pool.n)]
+            rows.append({"policy": policy.name, "weights": kind, "envs": pool.n, "processes": max(pool.workers, 1),
+                         "steps": int(pool.n * SECONDS * day.policy_hz), "repeats": repeats,
+                         "policy_steps_per_s": statistics.median(values), "all_policy_steps_per_s": values,
+                         "real_time_factor": statistics.median(values) / day.policy_hz})
     for r in rows:
-        r["vs_expert"] = r["policy_steps_per_s"] / expert
+        same = next(x for x in rows if x["envs"] == r["envs"] and x["policy"] == "expert")
+        base = next(x for x in rows if x["envs"] == sizes[-1] and x["policy"] == r["policy"])
+        r["vs_expert"] = r["policy_steps_per_s"] / same["policy_steps_per_s"]
+        r[f"vs_{sizes[-1]}_envs"] = r["policy_steps_per_s"] / base["policy_steps_per_s"]
     write_results("closed_loop", rows, out_dir, {"scenario": "day",
                                                  "targets": {"expert policy_steps_per_s": 120,
                                                              "cmb policy_steps_per_s": 100,
                                                              "dbl policy_steps_per_s": 80},
-                                                 "note": "one env pool for all policies (started once, as in "
-                                                         "a study); steps summed over the envs"})
-    print_table(rows, ["policy", "weights", "envs", "policy_steps_per_s", "real_time_factor", "vs_expert"])
+                                                 "note": f"{SECONDS:g} s episodes (resets included) on pools "
+                                                         "started once, as in a study; steps summed over the envs; "
+                                                         "medians over interleaved repeats"})
+    print_table(rows, ["policy", "weights", "envs", "processes", "policy_steps_per_s", "real_time_factor", "vs_expert",
+                       f"vs_{sizes[-1]}_envs"])
     return rows

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from gefu_sim.cli.common import load_spec, number, scenario_list, shard_arg
-from gefu_sim.conventions import EVALUATION_SEED, MAX_EPISODE_S
+from gefu_sim.conventions import DEFAULT_ENVS, EVALUATION_SEED, MAX_EPISODE_S
 from gefu_sim.errors import UserError
 
 
@@ -116,7 +116,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--seed", type=number(int, 0), default=None,
                    help=f"first episode's seed (default: the study's, {EVALUATION_SEED}: recordings use other seeds, so "
                         "these roads are unseen)")
-    p.add_argument("--envs", type=number(int, 1, 64), default=2, help="vectorised environments (processes)")
+    p.add_argument("--envs", type=number(int, 1, 64), default=DEFAULT_ENVS,
+                   help="envs stepped together (one batched inference per step), in one process per core")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
     p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing or stale checkpoint")
     p.add_argument("--no-video", action="store_true")

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from gefu_sim.cli.common import number, shard_arg
-from gefu_sim.conventions import MAX_EPISODE_S
+from gefu_sim.conventions import DEFAULT_ENVS, MAX_EPISODE_S
 from gefu_sim.errors import UserError
 
 
@@ -130,7 +130,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--seed", type=number(int, 0), default=None, help="first episode's seed")
     p.add_argument("--open-loop-seconds", type=number(float, 0, 600, unit="s"), default=None,
                    help="noise-free expert drive recorded per value for the open-loop RMSE (0: none)")
-    p.add_argument("--envs", type=number(int, 1, 64), default=2)
+    p.add_argument("--envs", type=number(int, 1, 64), default=DEFAULT_ENVS)
     p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of training a missing checkpoint")
     p.add_argument("--shard", type=shard_arg, default=(1, 1), metavar="I/N",
                    help="drive only the I-th of N slices of each policy's episodes (merge the stores, then rerun)")

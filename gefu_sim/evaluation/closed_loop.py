@@ -20,11 +20,11 @@ from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.config import ConfigError
-from gefu_sim.conventions import EVALUATION_SEED
+from gefu_sim.conventions import DEFAULT_ENVS, EVALUATION_SEED
 from gefu_sim.env.scenario import load_scenario
 from gefu_sim.evaluation.closed_loop_metrics import aggregate
 from gefu_sim.evaluation.pool import EnvPool, inference_threads
-from gefu_sim.evaluation.rollout import INTERVENTION_OFFSET_M, env_control, episode_steps, rollout
+from gefu_sim.evaluation.rollout import INTERVENTION_OFFSET_M, env_control, episode_steps, rollout_jobs
 from gefu_sim.evaluation.store import EpisodeKey, EpisodeStore, settings_fingerprint, store_path
 from gefu_sim.media import write_video
 from gefu_sim.policies.base import Policy
@@ -49,7 +49,8 @@ def work_list(scenarios, episodes: int, seed: int, shard: tuple[int, int] = (1, 
 
 
 def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 2, seed: int = EVALUATION_SEED,
-                         seconds: float | None = 15.0, n_envs: int = 2, out_dir: Path | None = Path("results/closed_loop"),
+                         seconds: float | None = 15.0, n_envs: int = DEFAULT_ENVS,
+                         out_dir: Path | None = Path("results/closed_loop"),
                          videos: bool = True, progress: bool = True, policy_fp: str | None = None,
                          shard: tuple[int, int] = (1, 1), pool: EnvPool | None = None, backend: str = "local",
                          ray_address: str | None = None) -> dict:
@@ -122,27 +123,25 @@ def _flat(row: dict) -> dict:
 
 def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs: int, pool: EnvPool | None,
                video_dir: Path | None, keep, bar) -> None:
-    """Drive the remaining episodes on an env pool, scenario by scenario."""
-    biggest = max(sum(1 for name, _ in todo if name == s) for s in scs)
+    """Drive the remaining episodes on an env pool, every scenario's in one job list: a round
+    of the pool's envs mixes scenarios, so the policy acts on batches as large as the pool."""
     own = pool is None
-    pool = pool or EnvPool(min(n_envs, biggest), intervention_offset_m=INTERVENTION_OFFSET_M)
+    pool = pool or EnvPool(min(n_envs, len(todo)), intervention_offset_m=INTERVENTION_OFFSET_M)
     torch = sys.modules.get("torch")  # loaded by a learned policy; the expert never imports it
     threads = torch.get_num_threads() if torch else None
     if torch:  # inference beside the env processes gets the cores they leave
         torch.set_num_threads(inference_threads(pool.n))
     # numpy's BLAS threads spin between calls: beside the env processes they only steal cores.
     blas = threadpool_limits(1, user_api="blas")
+    # each scenario's first episode is filmed, if it is among the remaining ones
+    films = {(name, s): [] for name, s in todo if s == seed} if video_dir is not None else {}
     try:
-        for name, sc in scs.items():
-            seeds = [s for n, s in todo if n == name]
-            if not seeds:
-                continue
-            filmed = video_dir is not None and seeds[0] == seed  # the scenario's first episode
-            frames = [] if filmed else None
-            for row in rollout(policy, sc, seeds, seconds, pool, film=frames, on_step=bar.update):
-                keep(row)
+        for row in rollout_jobs(policy, [(scs[name], s) for name, s in todo], seconds, pool, films, bar.update):
+            keep(row)
+            frames = films.pop((row["scenario"], row["seed"]), None)
             if frames:
-                write_video(video_dir / "videos" / f"{policy.name}_{name}.mp4", frames, fps=sc.policy_hz)
+                write_video(video_dir / "videos" / f"{policy.name}_{row['scenario']}.mp4", frames,
+                            fps=scs[row["scenario"]].policy_hz)
     finally:
         blas.restore_original_limits()
         if torch:

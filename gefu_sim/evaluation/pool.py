@@ -1,11 +1,11 @@
 """An env pool that lives for a whole `evaluate` / `reproduce` run.
 
-N driving envs, each in its own process (N = 1: in this process), reset into any scenario and
-seed, stepped as a batch of the first m ≤ N of them, so a round of m episodes needs no padding
-envs. One process pool serves every (policy, scenario) pair of a run, instead of a fresh
-AsyncVectorEnv each (whose start-up, 1–2 s per process, was paid ~100 times per study).
+N driving envs, each in its own process (N = 1: in this process), each reset into its own
+scenario and seed, stepped as a batch of the first m ≤ N of them, so a round of m episodes needs
+no padding envs. One process pool serves every (policy, scenario) pair of a run, instead of a
+fresh AsyncVectorEnv each (whose start-up, 1–2 s per process, was paid ~100 times per study).
 
-Only env 0 can film: `topdown_image()` is rendered there alone, when a video is being made.
+`topdown_image(i)` renders env i's top-down view, only when a video is being made of it.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import traceback
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -50,24 +51,29 @@ def single_threaded() -> None:
 
 
 def _serve(conn, env_kwargs: dict) -> None:
-    """Worker loop: one env, commands over a pipe; errors travel back as text."""
+    """Worker loop: the envs of one process (by slot), commands over a pipe; errors travel back
+    as text. reset and step carry a list of (slot, argument) and answer a list of replies: the
+    worker steps its envs one after the other, and the pool's workers run side by side."""
     single_threaded()
-    env = None
+    envs: dict[int, GefuDrivingEnv] = {}
     try:
         while True:
             cmd, arg = conn.recv()
             try:
                 if cmd == "reset":
-                    scenario, seed, seconds, events = arg
-                    if env is None:
-                        env = GefuDrivingEnv(scenario=scenario, episode_s=seconds, **env_kwargs)
-                    reply = env.reset(seed=seed, options={"scenario": scenario, "episode_s": seconds,
-                                                          "return_events": events})
+                    reply = []
+                    for slot, (scenario, seed, seconds, events) in arg:
+                        if slot not in envs:
+                            envs[slot] = GefuDrivingEnv(scenario=scenario, episode_s=seconds, **env_kwargs)
+                        reply.append(envs[slot].reset(seed=seed, options={"scenario": scenario, "episode_s": seconds,
+                                                                          "return_events": events}))
                 elif cmd == "step":
-                    obs, _, _, _, info = env.step(arg)
-                    reply = (obs, info)
+                    reply = []
+                    for slot, action in arg:
+                        obs, _, _, _, info = envs[slot].step(action)
+                        reply.append((obs, info))
                 elif cmd == "topdown":
-                    reply = env.topdown_image()
+                    reply = envs[arg].topdown_image()
                 elif cmd == "close":
                     break
                 else:
@@ -78,25 +84,39 @@ def _serve(conn, env_kwargs: dict) -> None:
     except (EOFError, KeyboardInterrupt):
         pass
     finally:
-        if env is not None:
+        for env in envs.values():
             env.close()
         conn.close()
 
 
-class EnvPool:
-    """`n` envs; `reset(scenario, seeds, seconds)` takes the first len(seeds) of them."""
+def usable_cores() -> int:
+    """The cores this process may run on: its CPU affinity, not os.cpu_count(), which counts
+    cores a container or taskset withholds."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
-    def __init__(self, n: int, intervention_offset_m: float | None = None) -> None:
+
+class EnvPool:
+    """`n` envs in `workers` processes (default: one per usable core, at most n); env i lives in
+    process i mod workers, so a round of fewer envs still spreads over all of them.
+    `reset(scenario, seeds, seconds)` takes the first len(seeds) envs.
+
+    Why several envs per process rather than one each: eight env processes on two cores ran at
+    117 policy steps/s against 147 for four (expert, day), the scheduler switching them in the
+    middle of their steps; a process that steps its envs in turn keeps its core.
+    """
+
+    def __init__(self, n: int, intervention_offset_m: float | None = None, workers: int | None = None) -> None:
         if n < 1:
             raise ValueError(f"an env pool needs at least one env, got {n}")
         self.n = n
+        self.workers = 0 if n == 1 else min(n, workers or usable_cores())
         self.active = 0
         self._kwargs = {"intervention_offset_m": intervention_offset_m}
         self._local: GefuDrivingEnv | None = None
         self._conns, self._procs = [], []
         if n > 1:
             ctx = mp.get_context("forkserver")  # no fork of a process holding torch threads
-            for _ in range(n):
+            for _ in range(max(self.workers, 1)):
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(target=_serve, args=(child, self._kwargs), daemon=True)
                 proc.start()
@@ -104,30 +124,45 @@ class EnvPool:
                 self._conns.append(parent)
                 self._procs.append(proc)
 
-    # The pool talks to its workers in two phases (send all, then receive all), so the envs
-    # step in parallel.
+    def _where(self, i: int) -> tuple[int, int]:
+        """Env i's (process, slot)."""
+        return i % len(self._conns), i // len(self._conns)
+
     def _call(self, cmd: str, args: list) -> list:
-        for conn, arg in zip(self._conns, args):
-            conn.send((cmd, arg))
-        replies = [conn.recv() for conn in self._conns[: len(args)]]
-        for status, reply in replies:
+        """Env i of the round gets args[i]; replies in the same order. Two phases (send every
+        process its share, then receive), so the processes work in parallel."""
+        shares: dict[int, list] = {}
+        for i, arg in enumerate(args):
+            proc, slot = self._where(i)
+            shares.setdefault(proc, []).append((slot, arg))
+        for proc, share in shares.items():
+            self._conns[proc].send((cmd, share))
+        replies = {}
+        for proc in shares:
+            status, reply = self._conns[proc].recv()
             if status != "ok":
                 raise RuntimeError(f"env worker failed:\n{reply}")
-        return [reply for _, reply in replies]
+            replies[proc] = iter(reply)
+        return [next(replies[self._where(i)[0]]) for i in range(len(args))]
 
-    def reset(self, scenario: Scenario, seeds: list[int], seconds: float, events: bool = False) -> tuple[dict, dict]:
-        """Start len(seeds) episodes of `scenario`; events: put each step's event list in its info
-        (for policies that read a temporal representation; the others need only the counts)."""
+    def reset(self, scenario: Scenario | Sequence[Scenario], seeds: list[int], seconds: float,
+              events: bool = False) -> tuple[dict, dict]:
+        """Start len(seeds) episodes: env i drives seeds[i] in `scenario` (one for all, or one per
+        env); events: put each step's event list in its info (for policies that read a temporal
+        representation; the others need only the counts)."""
         if not 1 <= len(seeds) <= self.n:
             raise ValueError(f"{len(seeds)} episodes do not fit a pool of {self.n} envs")
+        scenarios = [scenario] * len(seeds) if isinstance(scenario, Scenario) else list(scenario)
+        if len(scenarios) != len(seeds):
+            raise ValueError(f"{len(scenarios)} scenarios for {len(seeds)} episodes")
         self.active = len(seeds)
         if self.n == 1:
             if self._local is None:
-                self._local = GefuDrivingEnv(scenario=scenario, episode_s=seconds, **self._kwargs)
-            pairs = [self._local.reset(seed=seeds[0], options={"scenario": scenario, "episode_s": seconds,
+                self._local = GefuDrivingEnv(scenario=scenarios[0], episode_s=seconds, **self._kwargs)
+            pairs = [self._local.reset(seed=seeds[0], options={"scenario": scenarios[0], "episode_s": seconds,
                                                                "return_events": events})]
         else:
-            pairs = self._call("reset", [(scenario, seed, seconds, events) for seed in seeds])
+            pairs = self._call("reset", [(sc, seed, seconds, events) for sc, seed in zip(scenarios, seeds)])
         return stack_obs([p[0] for p in pairs]), stack_infos([p[1] for p in pairs])
 
     def step(self, actions: np.ndarray) -> tuple[dict, dict]:
@@ -140,23 +175,16 @@ class EnvPool:
             pairs = self._call("step", list(actions))
         return stack_obs([p[0] for p in pairs]), stack_infos([p[1] for p in pairs])
 
-    def send_step(self, i: int, action: np.ndarray) -> None:
-        """Start env i's step (processes only); `recv_step(i)` collects it. The caller can
-        compute the next env's action meanwhile: inference overlaps the other envs' physics."""
-        self._conns[i].send(("step", np.asarray(action, np.float32).reshape(-1)))
-
-    def recv_step(self, i: int) -> tuple[dict, dict]:
-        """Env i's obs and info after `send_step(i)`, with a batch axis of 1."""
-        status, reply = self._conns[i].recv()
-        if status != "ok":
-            raise RuntimeError(f"env worker failed:\n{reply}")
-        return stack_obs([reply[0]]), stack_infos([reply[1]])
-
-    def topdown_image(self) -> np.ndarray:
-        """Env 0's top-down view (RGB uint8), rendered only when asked (for videos)."""
+    def topdown_image(self, i: int = 0) -> np.ndarray:
+        """Env i's top-down view (RGB uint8), rendered only when asked (for videos)."""
         if self.n == 1:
             return self._local.topdown_image()
-        return self._call("topdown", [None])[0]
+        proc, slot = self._where(i)
+        self._conns[proc].send(("topdown", slot))
+        status, reply = self._conns[proc].recv()
+        if status != "ok":
+            raise RuntimeError(f"env worker failed:\n{reply}")
+        return reply
 
     def close(self) -> None:
         for conn in self._conns:
@@ -181,8 +209,6 @@ class EnvPool:
 
 
 def inference_threads(n_envs: int) -> int:
-    """Torch threads beside n_envs env processes: the cores this process may use (its CPU
-    affinity, not os.cpu_count(), which counts cores a container or taskset withholds) minus
-    what the envs take, at least one."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores - n_envs + 1) if n_envs > 1 else cores
+    """Torch threads for the policy: every usable core. The envs step in lockstep and wait
+    while the policy acts on their batch, so inference has the cores to itself."""
+    return usable_cores()

@@ -1,12 +1,11 @@
 """The pure closed-loop rollout: a policy drives episodes in a pool of envs, and each finished
-episode comes back as a row of metrics. No file I/O, no global state; the same (policy,
-scenario, seed, seconds) give the same row. The local runner, the Ray runner, the benchmark
-and the tests all drive through `rollout`.
+episode comes back as a row of metrics. No file I/O, no global state; the same jobs on a pool
+of the same size give the same rows. The local runner, the Ray runner, the benchmark and the
+tests all drive through `rollout_jobs` (or `rollout`, its one-scenario form).
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import defaultdict
 from collections.abc import Iterator
@@ -22,7 +21,7 @@ from gefu_sim.evaluation.video import video_panel
 from gefu_sim.policies.base import EnvControl, Policy
 
 INTERVENTION_OFFSET_M = 1.0
-VIDEO_SECONDS = 10.0  # rollout videos: the first 10 s of the first episode, at half resolution
+VIDEO_SECONDS = 10.0  # rollout videos: the first 10 s of a filmed episode, at half resolution
 VIDEO_SCALE = 0.5
 
 
@@ -37,25 +36,42 @@ def episode_steps(sc: Scenario, seconds: float | None) -> int:
 
 def rollout(policy: Policy, sc: Scenario, seeds: list[int], seconds: float | None, pool: EnvPool,
             film: list | None = None, on_step=None) -> Iterator[dict]:
-    """Drive one episode per seed in `sc`, in rounds of up to `pool.n` episodes, and yield each
-    episode's row ({"scenario", "seed", **metrics}) as its round ends.
+    """Drive one episode per seed in `sc`; see `rollout_jobs`. film: a list that receives the
+    first episode's first VIDEO_SECONDS as RGB uint8 panels."""
+    films = {(sc.name, seeds[0]): film} if film is not None and seeds else None
+    yield from rollout_jobs(policy, [(sc, s) for s in seeds], seconds, pool, films, on_step)
 
-    seconds: episode length (None: the scenario's). film: a list that receives the first
-    episode's first VIDEO_SECONDS as RGB uint8 panels (env 0 alone renders its top-down view).
-    on_step(k): called with the number of episodes that advanced one policy step (progress).
+
+def rollout_jobs(policy: Policy, jobs: list[tuple[Scenario, int]], seconds: float | None, pool: EnvPool,
+                 films: dict | None = None, on_step=None) -> Iterator[dict]:
+    """Drive one episode per (scenario, seed) job, in rounds of up to `pool.n` episodes that step
+    together, and yield each episode's row ({"scenario", "seed", **metrics}) as its round ends.
+
+    Scenarios mix within a round when the policy sees them alike (the same steering, sensor and
+    episode length): the policy then acts on the whole round's batch at once, which is what makes
+    inference cheap (a batch of 8 costs ~2 of 1). A job's rows depend only on the job list and
+    pool.n: the same ones give the same rows bit for bit.
+
+    seconds: episode length (None: each scenario's). films: {(scenario name, seed): list} for the
+    episodes to film; each list receives that episode's first VIDEO_SECONDS as RGB uint8 panels
+    (only filmed envs render their top-down view). on_step(k): called with the number of
+    episodes that advanced one policy step (progress).
     """
-    length_s = seconds or sc.episode_s
-    control = env_control(sc)
-    steps = episode_steps(sc, seconds)
-    for first in range(0, len(seeds), pool.n):
-        batch = list(seeds[first:first + pool.n])
-        frames = film if (film is not None and first == 0) else None
-        obs, infos = pool.reset(sc, batch, length_s, events=policy.needs_events)
-        run = _round_overlapped if pool.n > 1 and len(batch) > 1 else _round_batched
-        traj = run(policy, sc, control, steps, pool, obs, infos, frames, on_step)
-        for seed, t in zip(batch, traj):
-            m = episode_metrics({k: np.asarray(v) for k, v in t.items()}, 1.0 / sc.policy_hz)
-            yield {"scenario": sc.name, "seed": int(seed), **m}
+    groups: dict[tuple, list[tuple[Scenario, int]]] = {}
+    for sc, seed in jobs:  # in order of first appearance
+        key = (env_control(sc), episode_steps(sc, seconds), seconds or sc.episode_s)
+        groups.setdefault(key, []).append((sc, seed))
+    for (control, steps, length_s), group in groups.items():
+        for first in range(0, len(group), pool.n):
+            batch = group[first:first + pool.n]
+            scs, seeds = [sc for sc, _ in batch], [seed for _, seed in batch]
+            obs, infos = pool.reset(scs, seeds, length_s, events=policy.needs_events)
+            frames = {i: films[(sc.name, seed)] for i, (sc, seed) in enumerate(batch)
+                      if films and (sc.name, seed) in films}
+            traj = _round(policy, scs, control, steps, pool, obs, infos, frames, on_step)
+            for sc, seed, t in zip(scs, seeds, traj):
+                m = episode_metrics({k: np.asarray(v) for k, v in t.items()}, 1.0 / sc.policy_hz)
+                yield {"scenario": sc.name, "seed": int(seed), **m}
 
 
 def _record(t: dict, infos: dict, i: int, wheel_deg: float, expert_deg: float) -> None:
@@ -69,15 +85,18 @@ def _record(t: dict, infos: dict, i: int, wheel_deg: float, expert_deg: float) -
     t["expert_wheel_deg"].append(expert_deg)
 
 
-def _film(frames: list | None, sc: Scenario, obs: dict, topdown, policy_name: str, wheel_deg: float,
-          expert_deg: float) -> None:
-    if frames is not None and len(frames) < VIDEO_SECONDS * sc.policy_hz:
-        panel = video_panel(obs["aps"][0], obs["dvs"][0], topdown(), sc.name, policy_name, wheel_deg, expert_deg)
-        frames.append(cv2.resize(panel, None, fx=VIDEO_SCALE, fy=VIDEO_SCALE, interpolation=cv2.INTER_AREA))
+def _film(frames: dict[int, list], scs: list[Scenario], obs: dict, pool: EnvPool, policy_name: str,
+          wheel_deg: np.ndarray, expert_deg: np.ndarray) -> None:
+    for i, panels in frames.items():
+        sc = scs[i]
+        if len(panels) < VIDEO_SECONDS * sc.policy_hz:
+            panel = video_panel(obs["aps"][i], obs["dvs"][i], pool.topdown_image(i), sc.name, policy_name,
+                                float(wheel_deg[i]), float(expert_deg[i]))
+            panels.append(cv2.resize(panel, None, fx=VIDEO_SCALE, fy=VIDEO_SCALE, interpolation=cv2.INTER_AREA))
 
 
-def _round_batched(policy, sc, control, steps, pool, obs, infos, frames, on_step) -> list[dict]:
-    """All envs step together; one batched `act` per step (one env, or an in-process pool)."""
+def _round(policy, scs, control, steps, pool, obs, infos, frames, on_step) -> list[dict]:
+    """All envs of the round step together; one batched `act` per step."""
     policy.reset(control, len(obs["aps"]))
     traj = [defaultdict(list) for _ in range(len(obs["aps"]))]
     for _ in range(steps):
@@ -86,38 +105,7 @@ def _round_batched(policy, sc, control, steps, pool, obs, infos, frames, on_step
         obs, infos = pool.step(actions)
         for i, t in enumerate(traj):
             _record(t, infos, i, policy.predicted_wheel_deg[i], expert_deg[i])
-        _film(frames, sc, obs, pool.topdown_image, policy.name, float(policy.predicted_wheel_deg[0]), float(expert_deg[0]))
+        _film(frames, scs, obs, pool, policy.name, policy.predicted_wheel_deg, expert_deg)
         if on_step is not None:
             on_step(len(traj))
-    return traj
-
-
-def _round_overlapped(policy, sc, control, steps, pool, obs, infos, frames, on_step) -> list[dict]:
-    """Each env process steps on its own: while env i simulates, this process runs the policy
-    for the env that finished before it, so inference overlaps the other envs' physics instead
-    of waiting for all of them (measured: `gefu-sim bench closed_loop`). One policy copy per
-    env (shallow: the weights are shared; the per-episode state is each copy's own), batch 1."""
-    m = len(obs["aps"])
-    policies = [copy.copy(policy) for _ in range(m)]
-    traj = [defaultdict(list) for _ in range(m)]
-    expert_deg = [0.0] * m
-
-    def act(i: int, o: dict, inf: dict) -> None:
-        expert_deg[i] = float(inf["expert_steering_wheel_deg"][0])  # for the state acted on
-        pool.send_step(i, policies[i].act(o, inf))
-
-    for i, p in enumerate(policies):
-        p.reset(control, 1)
-        act(i, {k: v[i:i + 1] for k, v in obs.items()}, {k: v[i:i + 1] for k, v in infos.items()})
-    for k in range(steps):
-        for i in range(m):
-            o, inf = pool.recv_step(i)
-            wheel = float(policies[i].predicted_wheel_deg[0])
-            _record(traj[i], inf, 0, wheel, expert_deg[i])
-            if i == 0:  # env 0 is idle until its next step is sent: it can draw its top-down view
-                _film(frames, sc, o, pool.topdown_image, policy.name, wheel, expert_deg[0])
-            if k + 1 < steps:
-                act(i, o, inf)
-        if on_step is not None:
-            on_step(m)
     return traj

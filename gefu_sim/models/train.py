@@ -36,7 +36,7 @@ from tqdm import tqdm
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.data.cache import Cache, open_with
 from gefu_sim.data.ddd17_format import DVS_SHAPE
-from gefu_sim.data.protocol import TRAIN, AugmentConfig
+from gefu_sim.data.protocol import SLOW, TEST, TRAIN, AugmentConfig
 from gefu_sim.data.reader import DataError
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.models.backbones import input_size_for, learning_rate
@@ -62,11 +62,28 @@ def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
     return torch.cuda.is_bf16_supported() if device.type == "cuda" else cpu_has_bf16_matmul()
 
 
+# How validation samples are chosen (recorded in each checkpoint: a study retrains its models
+# when it changes). v2: a recording made wholly for training validates on the last 20 % of each
+# of its sequences; v1 applied the protocol's 40 s train part to such recordings too, which put
+# 28 of every 60 s (43 % of the training samples) into validation.
+VALIDATION = "last 20% of each training stretch (v2)"
+
+
 def validation_mask(cache: Cache, idx: np.ndarray) -> np.ndarray:
-    """Training samples in the last 20 % of each training window go to validation."""
+    """(len(idx),) bool: the training samples `idx` that validate — the last 20 % of each
+    training stretch. In a recording split by the protocol a stretch is the first train_s of
+    each sequence_s sequence; in one recorded wholly for training (no test samples) it is the
+    whole sequence, the last one as long as the recording lasts."""
     p = cache.protocol
-    phase = np.mod(cache.t_s[idx], p.sequence_s)
-    val = phase >= 0.8 * p.train_s
+    t_s, rec = cache.t_s[idx], cache.recording[idx]
+    block = np.floor_divide(t_s, p.sequence_s)
+    phase = t_s - block * p.sequence_s
+    split_by_protocol = np.isin(rec, np.unique(cache.recording[(cache.split == TEST) | (cache.split == SLOW)]))
+    rec_end_s = np.zeros(int(cache.recording.max()) + 1)
+    np.maximum.at(rec_end_s, cache.recording, cache.t_s)
+    whole_stretch = np.clip(rec_end_s[rec] - block * p.sequence_s, 0.0, p.sequence_s)
+    stretch = np.where(split_by_protocol, p.train_s, whole_stretch)
+    val = phase >= 0.8 * stretch
     if not val.any() or val.all():  # tiny caches: fall back to the last 10 % in time
         val = np.zeros(len(idx), bool)
         val[int(0.9 * len(idx)):] = True
@@ -237,7 +254,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         bf16 = use_bf16(profile, dev)
         config = {"policy": spec.name, "strategy": spec.strategy, "model": spec.model, "architecture": arch,
                   "backbone": backbone, "profile": profile.to_dict(), "seed": seed, "world_size": ddp.world,
-                  "bf16": bf16, "data_fingerprint": cache.fingerprint}
+                  "bf16": bf16, "data_fingerprint": cache.fingerprint, "validation": VALIDATION}
         if frames > 1:  # only where it matters: older checkpoints' configs (and resume files) stay valid
             config["frames"] = frames
         if lr != profile.lr:
@@ -265,8 +282,11 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         augment_cfg = AugmentConfig() if profile.augment else None
         train_ds = CacheDataset(cache, train_idx, spec_in, augment_cfg, seed=seed, frames=frames)
         val_ds = CacheDataset(cache, val_idx[ddp.rank::ddp.world], spec_in, frames=frames)  # ranks split validation
+        # the training set's workers must restart each epoch (each copy holds its epoch for the
+        # augmentation); validation's are the same every epoch, and keep running
         loader_args = {"num_workers": profile.num_workers, "persistent_workers": False}
-        val_loader = DataLoader(val_ds, batch_size=64, **loader_args)
+        val_loader = DataLoader(val_ds, batch_size=64, num_workers=profile.num_workers,
+                                persistent_workers=profile.num_workers > 0)
         tb = _tensorboard(log_path.parent / "tb" / checkpoint.stem) if ddp.rank == 0 else None
         if ddp.rank == 0 and start_epoch == 0:
             log_path.parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@ metadata records (strategy, crop, resize, event scaling), the label scaling undo
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -23,10 +24,14 @@ class GefuModel:
         self.spec = InputSpec(**self.meta["input"])
         self.event_scaling = EventScaling.from_dict(self.meta["event_scaling"])
         self.label_scaling = LabelScaling.from_dict(self.meta["label_scaling"])
-        # bf16 autocast pays off for ResNet50 even at batch 1 (28 vs 43 ms, results/bench/models.json);
-        # for the small quick-profile networks only from batches of 8 on.
+        # Inference in bf16 runs a bf16 copy of the weights: autocast would cast every weight again on
+        # every call, which at batch 1 costs more than the bf16 arithmetic saves (ResNet-18 at 64 px,
+        # one thread: 13.7 ms under autocast, 6.5 ms with bf16 weights, 7.4 ms in fp32; batch 8: 13.5
+        # against 31 ms fp32). Where bf16 pays (AMX / AVX512-bf16, CUDA): ResNet-50 from batch 1 on,
+        # the small quick-profile networks from batch 2 (at batch 1 with two threads fp32 is faster).
         self._bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
-        self._bf16_min_batch = 1 if self.meta["backbone"] == "resnet50" else 8
+        self._bf16_min_batch = 1 if self.meta["backbone"] == "resnet50" else 2
+        self._bf16_model = copy.deepcopy(self.model).to(torch.bfloat16) if self._bf16 else None
         self.window_ms = float(self.meta["window_ms"])
         self.frames = int(self.meta.get("frames", 1))  # K inputs per prediction (Xu et al.'s FCN-LSTM), else 1
         self.last_gate: np.ndarray | None = None  # late fusion: the gate of the last predict_deg, (B,)
@@ -40,9 +45,10 @@ class GefuModel:
         """(B, K·C, S, S) inputs (K frames oldest first; K = 1 but for Xu et al.'s model) → (B,)
         steering-wheel angles in degrees (ISO, + = left)."""
         x = torch.from_numpy(np.ascontiguousarray(inputs)).to(self.device).contiguous(memory_format=torch.channels_last)
-        bf16 = self._bf16 and len(x) >= self._bf16_min_batch
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
-            y = self.model(x).float().cpu().numpy()[:, 0]
-        gate = getattr(self.model, "last_gate", None)
+        model = self._bf16_model if self._bf16 and len(x) >= self._bf16_min_batch else self.model
+        if model is self._bf16_model:
+            x = x.to(torch.bfloat16)
+        y = model(x).float().cpu().numpy()[:, 0]
+        gate = getattr(model, "last_gate", None)
         self.last_gate = None if gate is None else gate.float().cpu().numpy()
         return self.label_scaling.degrees(y)

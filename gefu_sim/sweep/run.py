@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 
 from gefu_sim.atomic import atomic_write_text
-from gefu_sim.conventions import TEST_RECORDING_SEED
+from gefu_sim.conventions import DEFAULT_ENVS, TEST_RECORDING_SEED
 from gefu_sim.errors import UserError
 from gefu_sim.paths import workspace
 from gefu_sim.sweep.config import SweepConfig
@@ -44,7 +44,7 @@ def _checkpoints(cfg: SweepConfig, build: bool, progress: bool) -> None:
         ensure_checkpoint(load_policy_spec(name), cfg.profile, build=build, progress=progress)
 
 
-def closed_loop(cfg: SweepConfig, out_dir: Path, n_envs: int = 2, progress: bool = True, shard=(1, 1),
+def closed_loop(cfg: SweepConfig, out_dir: Path, n_envs: int = DEFAULT_ENVS, progress: bool = True, shard=(1, 1),
                 backend: str = "local", ray_address: str | None = None) -> dict[str, dict]:
     """Each policy over every value's scenario; episodes in the store are skipped. One env pool
     serves all policies (local backend)."""
@@ -120,7 +120,7 @@ def open_loop(cfg: SweepConfig, data_dir: Path, out_dir: Path, progress: bool = 
     return metrics_dir
 
 
-def run_sweep(cfg: SweepConfig, results_root: Path | None = None, n_envs: int = 2, progress: bool = True,
+def run_sweep(cfg: SweepConfig, results_root: Path | None = None, n_envs: int = DEFAULT_ENVS, progress: bool = True,
               build: bool = True, shard=(1, 1), backend: str = "local", ray_address: str | None = None) -> dict:
     """The whole sweep: checkpoints, closed loop, open loop, then the table, plots and summary
     (results/sweeps/<name>/). Returns the summary dict (also summary.json)."""
