@@ -98,14 +98,36 @@ def sim_cache_is_current(profile: str) -> bool:
         return False
 
 
+def _record(r: PlannedRecording) -> Path:
+    record_scenario(r.scenario, r.minutes * 60.0, r.path, seed=r.seed, noise_std=r.noise_std, progress=False, split=r.split)
+    return r.path
+
+
 def sim_cache(profile: str, progress: bool = True) -> Path:
-    """Record the missing (or outdated) scenarios, then (re)build the cache unless it is current."""
+    """Record the missing (or outdated) scenarios, then (re)build the cache unless it is current.
+
+    The recordings are driven side by side, one process per usable core (each depends on its own
+    seed alone, and each file is written whole or not at all), with one progress bar over them."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
+    from gefu_sim.machine import usable_cores
+
     _, cache = sim_dirs(profile)
     plan = recording_plan(profile)
-    for r in plan:
-        if not recording_is_current(r.path):
-            record_scenario(r.scenario, r.minutes * 60.0, r.path, seed=r.seed, noise_std=r.noise_std, progress=progress,
-                            split=r.split)
+    todo = [r for r in plan if not recording_is_current(r.path)]
+    if len(todo) == 1 or usable_cores() == 1:
+        for r in tqdm(todo, desc="record", unit="drive", disable=not progress):
+            _record(r)
+    elif todo:
+        workers = min(len(todo), usable_cores())
+        with ProcessPoolExecutor(workers, mp_context=get_context("forkserver")) as ex:
+            jobs = [ex.submit(_record, r) for r in todo]
+            for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"record ({workers} processes)", unit="drive",
+                            disable=not progress):
+                job.result()  # a failed drive raises here
     if not sim_cache_is_current(profile):
         build_cache([r.path for r in plan], cache, ProtocolConfig(), progress=progress)
     return cache

@@ -257,10 +257,11 @@ def _closed_loop(results_dir: Path) -> list[str]:
     picks = [v for v in videos if v.stem in REPORT_VIDEOS]
     return ["## Closed loop", "", (results_dir / "closed_loop" / "compare.md").read_text().split("\n", 3)[3].strip(), "",
             "![closed-loop comparison](closed_loop/compare.png)", "",
-            "Rollout videos (APS with the policy's and the expert's steering | DVS | top-down), first 10 s of each "
-            "policy's first episode per condition: " + (", ".join(f"[{v.stem}](closed_loop/videos/{v.name})" for v in picks)
-                                                         or "none")
-            + f"; all {len(videos)} are written to `closed_loop/videos/` (not tracked in git).", ""]
+            "Rollout videos (APS with the policy's and the expert's steering | DVS | top-down), the first 10 s of "
+            "the policy's first episode in the condition: "
+            + (", ".join(f"[{v.stem}](closed_loop/videos/{v.name})" for v in picks) or "none")
+            + f". The study films only these; `gefu-sim evaluate` films every condition's first episode "
+              f"({len(videos)} in `closed_loop/videos/`, not tracked in git).", ""]
 
 
 FUSION_QUESTIONS = (("night", "aps"), ("glare", "aps"), ("tunnel", "aps"), ("stop_and_go", "dvs"))

@@ -154,9 +154,12 @@ def _sha(path: Path) -> str:
 def closed_loop_stage(study: StudyConfig, clock: StageClock, backend: str = "local",
                       n_envs: int = DEFAULT_ENVS) -> dict[str, dict]:
     """Every policy over every condition; episodes already in the per-episode store are skipped
-    (an interrupted study resumes there), and one env pool serves all policies."""
+    (an interrupted study resumes there), and one env pool serves all policies. Only the videos
+    the report links are filmed (filming every policy and condition cost ~27 s per policy, a
+    third of its closed loop); `gefu-sim evaluate` films them all."""
     from gefu_sim.evaluation.pool import EnvPool
     from gefu_sim.evaluation.rollout import INTERVENTION_OFFSET_M
+    from gefu_sim.report import REPORT_VIDEOS
 
     out_dir = results_dir() / "closed_loop"
     results = {}
@@ -170,7 +173,8 @@ def closed_loop_stage(study: StudyConfig, clock: StageClock, backend: str = "loc
             t0 = time.perf_counter()
             result = evaluate_closed_loop(policy, study.scenarios, plan.episodes, plan.seed, plan.seconds, n_envs=n_envs,
                                           out_dir=out_dir, policy_fp=policy_fingerprint(spec, study.profile, seed),
-                                          pool=pool, backend=backend, progress=True)
+                                          pool=pool, backend=backend, progress=True,
+                                          videos=[s for s in study.scenarios if f"{policy.name}_{s}" in REPORT_VIDEOS])
             if result["episodes_run"]:
                 clock.record(f"closed loop {policy.name}", time.perf_counter() - t0)
                 _log(f"closed loop {policy.name}: {result['episodes_run']} episodes driven")

@@ -8,16 +8,17 @@ import json
 
 import numpy as np
 
+from gefu_sim import machine
 from gefu_sim.env.scenario import load_scenario
-from gefu_sim.evaluation import pool as pool_mod
-from gefu_sim.evaluation.pool import EnvPool, inference_threads, usable_cores
+from gefu_sim.evaluation.pool import EnvPool, inference_threads
 from gefu_sim.evaluation.rollout import rollout, rollout_jobs
+from gefu_sim.machine import usable_cores
 from gefu_sim.policies.base import ExpertPolicy, StraightPolicy
 
 
 def test_inference_threads_and_workers_come_from_the_cpu_affinity_not_the_core_count(monkeypatch):
-    monkeypatch.setattr(pool_mod.os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
-    monkeypatch.setattr(pool_mod.os, "cpu_count", lambda: 64)
+    monkeypatch.setattr(machine.os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+    monkeypatch.setattr(machine.os, "cpu_count", lambda: 64)
     # the envs wait in lockstep while the policy acts: inference gets every allowed core
     assert inference_threads(1) == inference_threads(8) == 3
     assert usable_cores() == 3

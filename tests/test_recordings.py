@@ -175,3 +175,32 @@ def test_recordings_of_an_older_simulator_are_not_current(tmp_path):
                 grp.attrs["simulator_version"] = version
         assert recording_is_current(path) is current
     assert not recording_is_current(tmp_path / "missing.hdf5")
+
+
+def test_a_profiles_recordings_are_driven_side_by_side_and_equal_sequential_ones(tmp_path, monkeypatch):
+    """sim_cache drives the missing recordings in one process per core; each file equals the one
+    driven alone in this process (a recording depends on its own seed only)."""
+    from gefu_sim import pipeline
+
+    monkeypatch.chdir(tmp_path)
+    plan = [pipeline.PlannedRecording("racetrack", "train", seed, 0.05, 0.05, tmp_path / f"rec{seed}.hdf5")
+            for seed in (1, 2)]
+    monkeypatch.setattr(pipeline, "recording_plan", lambda profile: plan)
+    monkeypatch.setattr(pipeline, "sim_cache_is_current", lambda profile: True)  # the recordings are under test
+    monkeypatch.setattr("gefu_sim.machine.usable_cores", lambda: 2)  # the side-by-side path, on any machine
+    pipeline.sim_cache("quick", progress=False)
+    for r in plan:
+        alone = tmp_path / f"alone{r.seed}.hdf5"
+        collect.record_scenario(r.scenario, r.minutes * 60, alone, seed=r.seed, noise_std=r.noise_std, progress=False,
+                                split=r.split)
+        with h5py.File(r.path) as a, h5py.File(alone) as b:
+            names = []
+            a.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+            assert names
+            for name in names:
+                x, y = a[name][()], b[name][()]
+                assert x.dtype == y.dtype and np.shape(x) == np.shape(y), name
+                if x.dtype.kind == "O":  # variable-length rows (the DVS packets)
+                    assert all(np.array_equal(u, v) for u, v in zip(x.ravel(), y.ravel())), name
+                else:
+                    assert x.tobytes() == y.tobytes(), name

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Collection
 from pathlib import Path
 
 import numpy as np
@@ -51,12 +52,13 @@ def work_list(scenarios, episodes: int, seed: int, shard: tuple[int, int] = (1, 
 def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: int = 2, seed: int = EVALUATION_SEED,
                          seconds: float | None = 15.0, n_envs: int = DEFAULT_ENVS,
                          out_dir: Path | None = Path("results/closed_loop"),
-                         videos: bool = True, progress: bool = True, policy_fp: str | None = None,
+                         videos: bool | Collection[str] = True, progress: bool = True, policy_fp: str | None = None,
                          shard: tuple[int, int] = (1, 1), pool: EnvPool | None = None, backend: str = "local",
                          ray_address: str | None = None) -> dict:
     """Drive `episodes` episodes (seeds seed, seed+1, …) per scenario and summarise them.
 
-    out_dir None keeps everything in memory (no store, no files). policy_fp identifies the
+    videos: film each scenario's first episode (True), none (False), or those of the scenarios
+    named. out_dir None keeps everything in memory (no store, no files). policy_fp identifies the
     policy in the store (default: its name, enough for weightless policies). pool: an env pool
     to reuse (default: one made here and closed at the end). Returns the summary dict that
     `<out_dir>/<policy>.json` holds.
@@ -97,7 +99,8 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
         for row in run_on_ray(policy, scs, todo, seconds, n_envs, ray_address, on_step=bar.update):
             keep(row)
     elif todo:
-        _run_local(policy, scs, todo, seed, seconds, n_envs, pool, out_dir if videos else None, keep, bar)
+        filmed = {name for name in scenarios if videos is True or (videos and name in videos)}
+        _run_local(policy, scs, todo, seed, seconds, n_envs, pool, out_dir, filmed, keep, bar)
     bar.close()
     per_episode = [_flat(rows[key(item)]) for item in work_list(scenarios, episodes, seed) if key(item) in rows]
     summary = {}
@@ -122,7 +125,7 @@ def _flat(row: dict) -> dict:
 
 
 def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs: int, pool: EnvPool | None,
-               video_dir: Path | None, keep, bar) -> None:
+               video_dir: Path | None, filmed: set[str], keep, bar) -> None:
     """Drive the remaining episodes on an env pool, every scenario's in one job list: a round
     of the pool's envs mixes scenarios, so the policy acts on batches as large as the pool."""
     own = pool is None
@@ -133,8 +136,8 @@ def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs
         torch.set_num_threads(inference_threads(pool.n))
     # numpy's BLAS threads spin between calls: beside the env processes they only steal cores.
     blas = threadpool_limits(1, user_api="blas")
-    # each scenario's first episode is filmed, if it is among the remaining ones
-    films = {(name, s): [] for name, s in todo if s == seed} if video_dir is not None else {}
+    # a filmed scenario's first episode, if it is among the remaining ones
+    films = {(name, s): [] for name, s in todo if s == seed and name in filmed} if video_dir is not None else {}
     try:
         for row in rollout_jobs(policy, [(scs[name], s) for name, s in todo], seconds, pool, films, bar.update):
             keep(row)

@@ -11,7 +11,6 @@ fresh AsyncVectorEnv each (whose start-up, 1–2 s per process, was paid ~100 ti
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import traceback
 from collections.abc import Sequence
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from gefu_sim.env.driving import GefuDrivingEnv
 from gefu_sim.env.scenario import Scenario
+from gefu_sim.machine import usable_cores
 
 
 def stack_infos(infos: list[dict]) -> dict[str, np.ndarray]:
@@ -87,12 +87,6 @@ def _serve(conn, env_kwargs: dict) -> None:
         for env in envs.values():
             env.close()
         conn.close()
-
-
-def usable_cores() -> int:
-    """The cores this process may run on: its CPU affinity, not os.cpu_count(), which counts
-    cores a container or taskset withholds."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 class EnvPool:
