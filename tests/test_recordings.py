@@ -177,6 +177,12 @@ def test_recordings_of_an_older_simulator_are_not_current(tmp_path):
     assert not recording_is_current(tmp_path / "missing.hdf5")
 
 
+def _dataset_names(h5: h5py.File) -> list[str]:
+    names = []
+    h5.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+    return names
+
+
 def test_a_profiles_recordings_are_driven_side_by_side_and_equal_sequential_ones(tmp_path, monkeypatch):
     """sim_cache drives the missing recordings in one process per core; each file equals the one
     driven alone in this process (a recording depends on its own seed only)."""
@@ -194,9 +200,8 @@ def test_a_profiles_recordings_are_driven_side_by_side_and_equal_sequential_ones
         collect.record_scenario(r.scenario, r.minutes * 60, alone, seed=r.seed, noise_std=r.noise_std, progress=False,
                                 split=r.split)
         with h5py.File(r.path) as a, h5py.File(alone) as b:
-            names = []
-            a.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
-            assert names
+            names = _dataset_names(a)
+            assert names and names == _dataset_names(b)
             for name in names:
                 x, y = a[name][()], b[name][()]
                 assert x.dtype == y.dtype and np.shape(x) == np.shape(y), name
