@@ -51,7 +51,8 @@ def wrap_angle(angle_rad: float) -> float:
     """Wrap to (−π, π]."""
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
-# The closed loop's env pool: 8 envs (in one process per core) step together, so a learned policy
-# acts on batches of 8, where a quick-profile ResNet-18 costs 1.7 ms per input against 6.5 ms at
-# batch 1 (bf16 weights, one thread; gefu_sim/policies/gefu_model.py).
-DEFAULT_ENVS = 8
+# The closed loop's env pool: 16 envs (in one process per core), driven as two halves of 8 that take
+# turns, so a learned policy acts on batches of 8 — where a quick-profile ResNet-18 costs 1.7 ms
+# per input against 6.5 ms at batch 1 (bf16 weights, one thread; gefu_sim/policies/gefu_model.py)
+# — while the other half simulates. A quick study's 16 episodes per model are one round.
+DEFAULT_ENVS = 16

@@ -19,9 +19,10 @@ from gefu_sim.policies.base import ExpertPolicy, StraightPolicy
 def test_inference_threads_and_workers_come_from_the_cpu_affinity_not_the_core_count(monkeypatch):
     monkeypatch.setattr(machine.os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
     monkeypatch.setattr(machine.os, "cpu_count", lambda: 64)
-    # the envs wait in lockstep while the policy acts: inference gets every allowed core
-    assert inference_threads(1) == inference_threads(8) == 3
     assert usable_cores() == 3
+    assert inference_threads(1, 0) == 3  # the env in this process waits while the policy acts
+    assert inference_threads(16, 3) == 1  # beside 3 busy env processes: never fewer than one
+    assert inference_threads(2, 2) == 2  # one half is one env: one of the two processes is busy
 
 
 def test_envs_spread_over_the_worker_processes_round_robin():

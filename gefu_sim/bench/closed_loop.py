@@ -1,7 +1,8 @@
 """Closed-loop benchmark: policy steps per second (summed over the envs of a pool, one batched
-inference per step) per policy, next to the expert's in the same run, for the runner's pool (8
-envs in one process per core) and beside it the previous default of 2 envs, one per process;
-medians over interleaved repeats (the machines here are noisy).
+inference per half of the pool's envs, overlapping the other half's physics) per policy, next to
+the expert's in the same run, for the runner's pool (16 envs in one process per core) and beside
+it the previous default of 2 envs, one per process; medians over interleaved repeats (the
+machines here are noisy).
 
 GEFU policies are timed with their quick-profile architecture; where no trained checkpoint
 exists, a freshly initialised one of the same architecture stands in (the timing does not
@@ -16,6 +17,7 @@ import time
 from pathlib import Path
 
 from gefu_sim.bench.common import print_table, write_results
+from gefu_sim.conventions import DEFAULT_ENVS
 from gefu_sim.env.scenario import load_scenario
 from gefu_sim.evaluation.pool import EnvPool, inference_threads
 from gefu_sim.evaluation.rollout import INTERVENTION_OFFSET_M, rollout
@@ -53,7 +55,7 @@ def _steps_per_s(policy, sc, pool: EnvPool) -> float:
     return pool.n * SECONDS * sc.policy_hz / (time.perf_counter() - t0)
 
 
-def run(out_dir: Path, repeats: int = 3, n_envs: int = 8) -> list[dict]:
+def run(out_dir: Path, repeats: int = 3, n_envs: int = DEFAULT_ENVS) -> list[dict]:
     import torch
 
     day = load_scenario("day")
@@ -65,13 +67,13 @@ def run(out_dir: Path, repeats: int = 3, n_envs: int = 8) -> list[dict]:
         policies += [_gefu_policy(n, Path(tmp)) for n in ("cmb", "dbl")]
         pools = [big, small][: len(sizes)]
         threads = torch.get_num_threads()
-        torch.set_num_threads(inference_threads(n_envs))
         try:
             for pool in pools:  # started once, as in a study; the workers import and build first
                 list(rollout(ExpertPolicy(), day, list(range(pool.n)), 1.0, pool))
             samples = {(p.name, pool.n): [] for p, _ in policies for pool in pools}
             for _ in range(repeats):  # interleaved, so that a slow spell of the machine hits every row
                 for pool in pools:
+                    torch.set_num_threads(inference_threads(pool.n, pool.workers))
                     for policy, _ in policies:
                         samples[(policy.name, pool.n)].append(_steps_per_s(policy, day, pool))
         finally:

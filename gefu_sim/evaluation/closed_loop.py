@@ -133,7 +133,7 @@ def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs
     torch = sys.modules.get("torch")  # loaded by a learned policy; the expert never imports it
     threads = torch.get_num_threads() if torch else None
     if torch:  # inference beside the env processes gets the cores they leave
-        torch.set_num_threads(inference_threads(pool.n))
+        torch.set_num_threads(inference_threads(pool.n, pool.workers))
     # numpy's BLAS threads spin between calls: beside the env processes they only steal cores.
     blas = threadpool_limits(1, user_api="blas")
     # a filmed scenario's first episode, if it is among the remaining ones

@@ -123,21 +123,29 @@ class EnvPool:
         return i % len(self._conns), i // len(self._conns)
 
     def _call(self, cmd: str, args: list) -> list:
-        """Env i of the round gets args[i]; replies in the same order. Two phases (send every
-        process its share, then receive), so the processes work in parallel."""
+        """Env i of the round gets args[i]; replies in the same order."""
+        envs = list(range(len(args)))
+        self._send(cmd, envs, args)
+        return self._recv(envs)
+
+    # Two phases (send every process its share, then receive), so the processes work in
+    # parallel, and the caller can work meanwhile. A process has at most one share in flight.
+    def _send(self, cmd: str, envs: list[int], args: list) -> None:
         shares: dict[int, list] = {}
-        for i, arg in enumerate(args):
+        for i, arg in zip(envs, args):
             proc, slot = self._where(i)
             shares.setdefault(proc, []).append((slot, arg))
         for proc, share in shares.items():
             self._conns[proc].send((cmd, share))
+
+    def _recv(self, envs: list[int]) -> list:
         replies = {}
-        for proc in shares:
+        for proc in dict.fromkeys(self._where(i)[0] for i in envs):
             status, reply = self._conns[proc].recv()
             if status != "ok":
                 raise RuntimeError(f"env worker failed:\n{reply}")
             replies[proc] = iter(reply)
-        return [next(replies[self._where(i)[0]]) for i in range(len(args))]
+        return [next(replies[self._where(i)[0]]) for i in envs]
 
     def reset(self, scenario: Scenario | Sequence[Scenario], seeds: list[int], seconds: float,
               events: bool = False) -> tuple[dict, dict]:
@@ -167,6 +175,18 @@ class EnvPool:
             pairs = [(obs, info)]
         else:
             pairs = self._call("step", list(actions))
+        return stack_obs([p[0] for p in pairs]), stack_infos([p[1] for p in pairs])
+
+    def send_step(self, envs: list[int], actions: np.ndarray) -> None:
+        """Start the step of the active envs `envs` (processes only; a process's envs of one call
+        step one after the other); `recv_step(envs)` collects it. The caller can compute other
+        envs' actions meanwhile."""
+        actions = np.asarray(actions, np.float32).reshape(len(envs), -1)
+        self._send("step", envs, list(actions))
+
+    def recv_step(self, envs: list[int]) -> tuple[dict, dict]:
+        """The stacked obs and infos of `envs` after `send_step(envs)`."""
+        pairs = self._recv(envs)
         return stack_obs([p[0] for p in pairs]), stack_infos([p[1] for p in pairs])
 
     def topdown_image(self, i: int = 0) -> np.ndarray:
@@ -202,7 +222,12 @@ class EnvPool:
         self.close()
 
 
-def inference_threads(n_envs: int) -> int:
-    """Torch threads for the policy: every usable core. The envs step in lockstep and wait
-    while the policy acts on their batch, so inference has the cores to itself."""
-    return usable_cores()
+def inference_threads(n_envs: int, workers: int) -> int:
+    """Torch threads for the policy beside a pool of n_envs envs in `workers` processes: the
+    rollout runs the policy on one half of the envs while the other half simulates, so it gets
+    the usable cores that half leaves (at least one); with the envs in this process, all of them.
+    (Two threads beside two busy env processes on two cores: cmb 75 against 101 steps/s.)"""
+    cores = usable_cores()
+    if workers == 0:
+        return cores
+    return max(1, cores - min(workers, n_envs // 2))

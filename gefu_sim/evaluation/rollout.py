@@ -6,6 +6,7 @@ tests all drive through `rollout_jobs` (or `rollout`, its one-scenario form).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import defaultdict
 from collections.abc import Iterator
@@ -96,16 +97,66 @@ def _film(frames: dict[int, list], scs: list[Scenario], obs: dict, pool: EnvPool
 
 
 def _round(policy, scs, control, steps, pool, obs, infos, frames, on_step) -> list[dict]:
-    """All envs of the round step together; one batched `act` per step."""
-    policy.reset(control, len(obs["aps"]))
-    traj = [defaultdict(list) for _ in range(len(obs["aps"]))]
-    for _ in range(steps):
-        actions = policy.act(obs, infos)
-        expert_deg = np.asarray(infos["expert_steering_wheel_deg"], float)  # for the state acted on
-        obs, infos = pool.step(actions)
-        for i, t in enumerate(traj):
-            _record(t, infos, i, policy.predicted_wheel_deg[i], expert_deg[i])
-        _film(frames, scs, obs, pool, policy.name, policy.predicted_wheel_deg, expert_deg)
+    """Drive the round's envs for `steps` policy steps: in two halves that take turns when the
+    envs run in processes (while one half simulates, this process runs the policy on the other
+    half's batch, so inference overlaps physics instead of waiting for it; measured: `gefu-sim
+    bench closed_loop`), else all in lockstep. One shallow policy copy per half: shared weights,
+    its own per-episode state."""
+    m = len(obs["aps"])
+    cut = (m + 1) // 2
+    halves = [list(range(cut)), list(range(cut, m))] if m > 1 and pool.workers > 0 else [list(range(m))]
+    copies = [copy.copy(policy) for _ in halves]
+    for p, h in zip(copies, halves):
+        p.reset(control, len(h))
+    traj = [defaultdict(list) for _ in range(m)]
+    expert = [np.zeros(len(h)) for h in halves]  # the expert's wheel angle for the state each half acted on
+
+    def act(j: int, o: dict, inf: dict) -> np.ndarray:
+        expert[j] = np.asarray(inf["expert_steering_wheel_deg"], float)
+        return copies[j].act(o, inf)
+
+    def done(j: int, o: dict, inf: dict) -> None:
+        """Half j's step came back: record it, film its filmed envs (no other half is in flight)."""
+        wheel = copies[j].predicted_wheel_deg
+        for k, i in enumerate(halves[j]):
+            _record(traj[i], inf, k, wheel[k], expert[j][k])
+        mine = {k: frames[i] for k, i in enumerate(halves[j]) if i in frames}
+        if mine:
+            _film(mine, [scs[i] for i in halves[j]], o, _Subpool(pool, halves[j]), policy.name, wheel, expert[j])
+
+    views = [({k: v[h] for k, v in obs.items()}, {k: v[h] for k, v in infos.items()}) for h in halves]
+    if len(halves) == 1:
+        for _ in range(steps):
+            actions = act(0, *views[0])
+            views[0] = pool.step(actions)
+            done(0, *views[0])
+            if on_step is not None:
+                on_step(m)
+        return traj
+    a, b = halves
+    pool.send_step(a, act(0, *views[0]))
+    next_b = act(1, *views[1])  # overlaps a's first step
+    for k in range(steps):
+        views[0] = pool.recv_step(a)
+        done(0, *views[0])
+        pool.send_step(b, next_b)
+        if k + 1 < steps:
+            next_a = act(0, *views[0])  # overlaps b's step
+        views[1] = pool.recv_step(b)
+        done(1, *views[1])
+        if k + 1 < steps:
+            pool.send_step(a, next_a)
+            next_b = act(1, *views[1])  # overlaps a's step
         if on_step is not None:
-            on_step(len(traj))
+            on_step(m)
     return traj
+
+
+class _Subpool:
+    """The top-down views of some of a pool's envs, by their position in that list."""
+
+    def __init__(self, pool: EnvPool, envs: list[int]) -> None:
+        self.pool, self.envs = pool, envs
+
+    def topdown_image(self, k: int) -> np.ndarray:
+        return self.pool.topdown_image(self.envs[k])
