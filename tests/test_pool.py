@@ -22,7 +22,7 @@ def test_inference_threads_and_workers_come_from_the_cpu_affinity_not_the_core_c
     assert usable_cores() == 3
     assert inference_threads(1, 0) == 3  # the env in this process waits while the policy acts
     assert inference_threads(16, 3) == 1  # beside 3 busy env processes: never fewer than one
-    assert inference_threads(2, 2) == 2  # one half is one env: one of the two processes is busy
+    assert inference_threads(2, 2) == 3  # too few envs for halves: lockstep, the envs wait for the policy
 
 
 def test_envs_spread_over_the_worker_processes_round_robin():
@@ -93,35 +93,38 @@ def test_the_last_round_steps_only_the_envs_it_needs():
 
 
 def test_a_round_mixes_scenarios_the_policy_sees_alike_and_films_only_the_filmed_episodes():
-    """day and night share the car and the camera: one round of 2 envs drives (day, 1) and
-    (night, 2) together, then (day, 3) alone; each row equals the same episode driven alone in
-    this process, and only the two filmed episodes draw top-down views."""
+    """day and night share the car and the camera: a round of 4 envs in 2 processes drives
+    (day, 1), (night, 2), (day, 3), (night, 4) as two halves that take turns, then (day, 5)
+    alone; each row equals the same episode driven alone in this process, and only the two
+    filmed episodes draw top-down views."""
     day, night = load_scenario("day"), load_scenario("night")
-    jobs = [(day, 1), (night, 2), (day, 3)]
+    jobs = [(day, 1), (night, 2), (day, 3), (night, 4), (day, 5)]
     with EnvPool(1) as alone:
         expected = [row for sc, seed in jobs for row in rollout_jobs(ExpertPolicy(), [(sc, seed)], 0.25, alone)]
-    with EnvPool(2) as pool:
+    with EnvPool(4, workers=2) as pool:
         calls, topdowns = [], []
-        real_call, real_topdown = pool._call, pool.topdown_image
-        pool._call = lambda cmd, args: calls.append((cmd, len(args))) or real_call(cmd, args)
+        real_send, real_topdown = pool._send, pool.topdown_image
+        pool._send = lambda cmd, envs, args: calls.append((cmd, tuple(envs))) or real_send(cmd, envs, args)
         pool.topdown_image = lambda i=0: topdowns.append(i) or real_topdown(i)
-        films = {("night", 2): [], ("day", 3): []}
+        films = {("night", 4): [], ("day", 5): []}
         rows = list(rollout_jobs(ExpertPolicy(), jobs, 0.25, pool, films))
-    assert [n for cmd, n in calls if cmd == "reset"] == [2, 1]
-    assert [(r["scenario"], r["seed"]) for r in rows] == [("day", 1), ("night", 2), ("day", 3)]
+    assert [envs for cmd, envs in calls if cmd == "reset"] == [(0, 1, 2, 3), (0,)]
+    steps = [envs for cmd, envs in calls if cmd == "step"]
+    assert steps[:3] == [(0, 1), (2, 3), (0, 1)] and steps[-1] == (0,)  # the halves take turns
+    assert [(r["scenario"], r["seed"]) for r in rows] == [(sc.name, seed) for sc, seed in jobs]
     assert json.dumps(rows, sort_keys=True) == json.dumps(expected, sort_keys=True)  # NaN-safe, bit for bit
     assert [len(f) for f in films.values()] == [5, 5]  # 0.25 s at 20 Hz
-    assert topdowns == [1] * 5 + [0] * 5  # night ran in env 1 of the first round, day 3 in env 0 of the second
+    assert topdowns == [3] * 5 + [0] * 5  # night 4 ran in env 3 (the second half), day 5 in env 0
 
 
 def test_a_learned_policys_batched_rows_repeat_bit_for_bit(tmp_path):
-    """The same jobs on a pool of the same size give the same rows: the batch, its size and its
-    precision (bf16 weights from batch 2 where the CPU has bf16) are the same each time."""
+    """The same jobs on a pool of the same size give the same rows: the batches (the halves),
+    their size and precision (bf16 weights from batch 2 where the CPU has bf16) are the same."""
     from gefu_sim.bench.closed_loop import _gefu_policy
 
     policy, _ = _gefu_policy("cmb", tmp_path)
-    jobs = [(load_scenario("day"), 5), (load_scenario("fog"), 6)]
-    with EnvPool(2) as pool:
+    jobs = [(load_scenario("day"), 5), (load_scenario("fog"), 6), (load_scenario("night"), 7), (load_scenario("day"), 8)]
+    with EnvPool(4, workers=2) as pool:  # two halves of 2 that take turns
         first = list(rollout_jobs(policy, jobs, 0.5, pool))
         again = list(rollout_jobs(policy, jobs, 0.5, pool))
     assert json.dumps(first, sort_keys=True) == json.dumps(again, sort_keys=True)

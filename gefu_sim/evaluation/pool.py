@@ -222,12 +222,18 @@ class EnvPool:
         self.close()
 
 
+def halves_take_turns(n_envs: int, workers: int) -> bool:
+    """Whether a round of n_envs envs runs as two halves that take turns (see rollout._round):
+    when each half keeps every env process busy. A smaller round steps in lockstep: halves of
+    one env each would leave a process idle while the other half simulates (the expert on 2
+    envs: 74 against 122 steps/s)."""
+    return workers > 0 and n_envs >= 2 * workers
+
+
 def inference_threads(n_envs: int, workers: int) -> int:
     """Torch threads for the policy beside a pool of n_envs envs in `workers` processes: the
-    rollout runs the policy on one half of the envs while the other half simulates, so it gets
-    the usable cores that half leaves (at least one); with the envs in this process, all of them.
-    (Two threads beside two busy env processes on two cores: cmb 75 against 101 steps/s.)"""
+    usable cores the busy env processes leave, at least one, while one half simulates during
+    inference; all of them when the envs wait in lockstep. (Two threads beside two busy env
+    processes on two cores: cmb 75 against 101 steps/s.)"""
     cores = usable_cores()
-    if workers == 0:
-        return cores
-    return max(1, cores - min(workers, n_envs // 2))
+    return max(1, cores - workers) if halves_take_turns(n_envs, workers) else cores

@@ -17,7 +17,7 @@ import numpy as np
 from gefu_sim.env.driving import STEERING_RANGE_RAD
 from gefu_sim.env.scenario import Scenario
 from gefu_sim.evaluation.closed_loop_metrics import episode_metrics
-from gefu_sim.evaluation.pool import EnvPool
+from gefu_sim.evaluation.pool import EnvPool, halves_take_turns
 from gefu_sim.evaluation.video import video_panel
 from gefu_sim.policies.base import EnvControl, Policy
 
@@ -45,13 +45,14 @@ def rollout(policy: Policy, sc: Scenario, seeds: list[int], seconds: float | Non
 
 def rollout_jobs(policy: Policy, jobs: list[tuple[Scenario, int]], seconds: float | None, pool: EnvPool,
                  films: dict | None = None, on_step=None) -> Iterator[dict]:
-    """Drive one episode per (scenario, seed) job, in rounds of up to `pool.n` episodes that step
-    together, and yield each episode's row ({"scenario", "seed", **metrics}) as its round ends.
+    """Drive one episode per (scenario, seed) job, in rounds of up to `pool.n` episodes driven
+    together (`_round`), and yield each episode's row ({"scenario", "seed", **metrics}) as its
+    round ends.
 
     Scenarios mix within a round when the policy sees them alike (the same steering, sensor and
-    episode length): the policy then acts on the whole round's batch at once, which is what makes
+    episode length): the policy then acts on batches of many envs at once, which is what makes
     inference cheap (a batch of 8 costs ~2 of 1). A job's rows depend only on the job list and
-    pool.n: the same ones give the same rows bit for bit.
+    the pool's size: the same ones give the same rows bit for bit.
 
     seconds: episode length (None: each scenario's). films: {(scenario name, seed): list} for the
     episodes to film; each list receives that episode's first VIDEO_SECONDS as RGB uint8 panels
@@ -97,14 +98,14 @@ def _film(frames: dict[int, list], scs: list[Scenario], obs: dict, pool: EnvPool
 
 
 def _round(policy, scs, control, steps, pool, obs, infos, frames, on_step) -> list[dict]:
-    """Drive the round's envs for `steps` policy steps: in two halves that take turns when the
-    envs run in processes (while one half simulates, this process runs the policy on the other
-    half's batch, so inference overlaps physics instead of waiting for it; measured: `gefu-sim
-    bench closed_loop`), else all in lockstep. One shallow policy copy per half: shared weights,
-    its own per-episode state."""
+    """Drive the round's envs for `steps` policy steps: in two halves that take turns when each
+    half fills the pool's processes (while one half simulates, this process runs the policy on
+    the other half's batch, so inference overlaps physics instead of waiting for it; measured:
+    `gefu-sim bench closed_loop`), else all in lockstep. One shallow policy copy per half: shared
+    weights, its own per-episode state."""
     m = len(obs["aps"])
     cut = (m + 1) // 2
-    halves = [list(range(cut)), list(range(cut, m))] if m > 1 and pool.workers > 0 else [list(range(m))]
+    halves = [list(range(cut)), list(range(cut, m))] if halves_take_turns(m, pool.workers) else [list(range(m))]
     copies = [copy.copy(policy) for _ in halves]
     for p, h in zip(copies, halves):
         p.reset(control, len(h))
