@@ -56,7 +56,9 @@ def closed_loop(cfg: SweepConfig, out_dir: Path, n_envs: int = DEFAULT_ENVS, pro
 
     scs = cfg.scenarios()
     plan = cfg.closed_loop
-    pool = EnvPool(min(n_envs, plan.episodes), intervention_offset_m=INTERVENTION_OFFSET_M) if backend == "local" else None
+    # a round mixes the values' scenarios, so the pool is as big as all of a policy's episodes
+    jobs = plan.episodes * len(scs)
+    pool = EnvPool(min(n_envs, jobs), intervention_offset_m=INTERVENTION_OFFSET_M) if backend == "local" else None
     results = {}
     try:
         for name in cfg.all_policies:
