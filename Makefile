@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 evaluate: $(STAMP)
 	$(BIN)/gefu-sim evaluate --policy dbl
 
-# The quick study (studies/quick.toml; about 3.5 h on 2 CPU cores, resumable); writes results/README.md.
+# The quick study (studies/quick.toml; about 2.5 h on 2 CPU cores, estimated; resumable); writes results/README.md.
 reproduce: $(STAMP)
 	$(BIN)/gefu-sim reproduce --study quick
 
