@@ -139,12 +139,12 @@ class EnvPool:
             self._conns[proc].send((cmd, share))
 
     def _recv(self, envs: list[int]) -> list:
-        replies = {}
-        for proc in dict.fromkeys(self._where(i)[0] for i in envs):
-            status, reply = self._conns[proc].recv()
+        # every process's answer is read before any error is raised, so no pipe keeps a stale one
+        answers = {proc: self._conns[proc].recv() for proc in dict.fromkeys(self._where(i)[0] for i in envs)}
+        for status, reply in answers.values():
             if status != "ok":
                 raise RuntimeError(f"env worker failed:\n{reply}")
-            replies[proc] = iter(reply)
+        replies = {proc: iter(reply) for proc, (_, reply) in answers.items()}
         return [next(replies[self._where(i)[0]]) for i in envs]
 
     def reset(self, scenario: Scenario | Sequence[Scenario], seeds: list[int], seconds: float,
