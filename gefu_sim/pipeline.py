@@ -113,6 +113,7 @@ def sim_cache(profile: str, progress: bool = True) -> Path:
 
     from tqdm import tqdm
 
+    from gefu_sim.evaluation.pool import single_threaded
     from gefu_sim.machine import usable_cores
 
     _, cache = sim_dirs(profile)
@@ -123,7 +124,8 @@ def sim_cache(profile: str, progress: bool = True) -> Path:
             _record(r)
     elif todo:
         workers = min(len(todo), usable_cores())
-        with ProcessPoolExecutor(workers, mp_context=get_context("forkserver")) as ex:
+        # one thread each (OpenCV's pool, OpenBLAS), as the closed loop's env processes
+        with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=single_threaded) as ex:
             jobs = [ex.submit(_record, r) for r in todo]
             for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"record ({workers} processes)", unit="drive",
                             disable=not progress):

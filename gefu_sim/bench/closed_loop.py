@@ -11,6 +11,7 @@ depend on the weights).
 
 from __future__ import annotations
 
+import contextlib
 import statistics
 import tempfile
 import time
@@ -60,12 +61,10 @@ def run(out_dir: Path, repeats: int = 3, n_envs: int = DEFAULT_ENVS) -> list[dic
 
     day = load_scenario("day")
     sizes = [n_envs, BASELINE_ENVS] if n_envs != BASELINE_ENVS else [n_envs]
-    with tempfile.TemporaryDirectory() as tmp, \
-            EnvPool(sizes[0], intervention_offset_m=INTERVENTION_OFFSET_M) as big, \
-            EnvPool(sizes[-1], intervention_offset_m=INTERVENTION_OFFSET_M) as small:
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        pools = [stack.enter_context(EnvPool(n, intervention_offset_m=INTERVENTION_OFFSET_M)) for n in sizes]
         policies = [(ExpertPolicy(), "privileged"), (StraightPolicy(), "constant")]
         policies += [_gefu_policy(n, Path(tmp)) for n in ("cmb", "dbl")]
-        pools = [big, small][: len(sizes)]
         threads = torch.get_num_threads()
         try:
             for pool in pools:  # started once, as in a study; the workers import and build first

@@ -117,7 +117,8 @@ def add_parsers(sub) -> None:
                    help=f"first episode's seed (default: the study's, {EVALUATION_SEED}: recordings use other seeds, so "
                         "these roads are unseen)")
     p.add_argument("--envs", type=number(int, 1, 64), default=DEFAULT_ENVS,
-                   help="envs stepped together (one batched inference per step), in one process per core")
+                   help="envs driven together, in one process per core (the policy acts on each half "
+                        "in one batch); with --backend ray, the number of actors")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
     p.add_argument("--no-build", action="store_true", help="fail (exit 2) instead of building a missing or stale checkpoint")
     p.add_argument("--no-video", action="store_true")

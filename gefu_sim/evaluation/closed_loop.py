@@ -127,7 +127,7 @@ def _flat(row: dict) -> dict:
 def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs: int, pool: EnvPool | None,
                video_dir: Path | None, filmed: set[str], keep, bar) -> None:
     """Drive the remaining episodes on an env pool, every scenario's in one job list: a round
-    of the pool's envs mixes scenarios, so the policy acts on batches as large as the pool."""
+    of the pool's envs mixes scenarios, so the policy acts on batches of half the pool."""
     own = pool is None
     pool = pool or EnvPool(min(n_envs, len(todo)), intervention_offset_m=INTERVENTION_OFFSET_M)
     torch = sys.modules.get("torch")  # loaded by a learned policy; the expert never imports it

@@ -1,6 +1,6 @@
 """An env pool that lives for a whole `evaluate` / `reproduce` run.
 
-N driving envs, each in its own process (N = 1: in this process), each reset into its own
+N driving envs in one process per usable core (N = 1: in this process), each reset into its own
 scenario and seed, stepped as a batch of the first m ≤ N of them, so a round of m episodes needs
 no padding envs. One process pool serves every (policy, scenario) pair of a run, instead of a
 fresh AsyncVectorEnv each (whose start-up, 1–2 s per process, was paid ~100 times per study).

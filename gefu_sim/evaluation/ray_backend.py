@@ -57,7 +57,10 @@ class RayRunner:
             ray.init(address=address, include_dashboard=False, log_to_driver=False)
         self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
         self._policy_ref = ray.put(policy)
-        self.actors = [self._new_actor() for _ in range(n_workers)]
+        # an actor holds one CPU for its life: more actors than the cluster's CPUs would never be
+        # scheduled, and the episodes sent to them would wait forever
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.actors = [self._new_actor() for _ in range(max(1, min(n_workers, cpus)))]
         self.retried = 0
 
     def _new_actor(self):
@@ -103,7 +106,7 @@ class RayRunner:
 
 def run_on_ray(policy, scenarios: dict, todo: list[tuple[str, int]], seconds, n_workers: int,
                address: str | None = None, on_step=None) -> Iterator[dict]:
-    runner = RayRunner(policy, n_workers, address)
+    runner = RayRunner(policy, min(n_workers, len(todo)), address)
     try:
         yield from runner.run(scenarios, todo, seconds, on_step)
     finally:

@@ -51,8 +51,10 @@ def rollout_jobs(policy: Policy, jobs: list[tuple[Scenario, int]], seconds: floa
 
     Scenarios mix within a round when the policy sees them alike (the same steering, sensor and
     episode length): the policy then acts on batches of many envs at once, which is what makes
-    inference cheap (a batch of 8 costs ~2 of 1). A job's rows depend only on the job list and
-    the pool's size: the same ones give the same rows bit for bit.
+    inference cheap (a batch of 8 costs ~2 of 1). A weightless policy's rows depend on the jobs
+    alone; a learned policy's also on the batches its inputs were computed in (the pool's size
+    and processes decide them, a resumed run regroups what is left) and on the machine's
+    kernels, bf16 or not: the same jobs on the same pool and machine repeat bit for bit.
 
     seconds: episode length (None: each scenario's). films: {(scenario name, seed): list} for the
     episodes to film; each list receives that episode's first VIDEO_SECONDS as RGB uint8 panels

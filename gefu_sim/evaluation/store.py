@@ -26,7 +26,9 @@ from gefu_sim.atomic import append_line, atomic_write_text
 from gefu_sim.env.scenario import Scenario
 
 # Bump when the rollout or its metrics change meaning: old rows then stop matching.
-ROLLOUT_VERSION = 1
+# 2: a learned policy acts on batches (the halves of a round, bf16 weights where the CPU has
+# bf16), not one env at a time in fp32; its rows change in their last bits and are not mixed in.
+ROLLOUT_VERSION = 2
 
 
 def warn(message: str) -> None:
