@@ -89,13 +89,15 @@ def _record(t: dict, infos: dict, i: int, wheel_deg: float, expert_deg: float) -
     t["expert_wheel_deg"].append(expert_deg)
 
 
-def _film(frames: dict[int, list], scs: list[Scenario], obs: dict, pool: EnvPool, policy_name: str,
+def _film(frames: dict[int, list], envs: list[int], scs: list[Scenario], obs: dict, pool: EnvPool, policy_name: str,
           wheel_deg: np.ndarray, expert_deg: np.ndarray) -> None:
-    for i, panels in frames.items():
-        sc = scs[i]
-        if len(panels) < VIDEO_SECONDS * sc.policy_hz:
-            panel = video_panel(obs["aps"][i], obs["dvs"][i], pool.topdown_image(i), sc.name, policy_name,
-                                float(wheel_deg[i]), float(expert_deg[i]))
+    """Add a panel to each filmed env's video; obs, wheel_deg and expert_deg are those of `envs`
+    (pool indices), frames is keyed by pool index."""
+    for k, i in enumerate(envs):
+        panels = frames.get(i)
+        if panels is not None and len(panels) < VIDEO_SECONDS * scs[i].policy_hz:
+            panel = video_panel(obs["aps"][k], obs["dvs"][k], pool.topdown_image(i), scs[i].name, policy_name,
+                                float(wheel_deg[k]), float(expert_deg[k]))
             panels.append(cv2.resize(panel, None, fx=VIDEO_SCALE, fy=VIDEO_SCALE, interpolation=cv2.INTER_AREA))
 
 
@@ -123,9 +125,7 @@ def _round(policy, scs, control, steps, pool, obs, infos, frames, on_step) -> li
         wheel = copies[j].predicted_wheel_deg
         for k, i in enumerate(halves[j]):
             _record(traj[i], inf, k, wheel[k], expert[j][k])
-        mine = {k: frames[i] for k, i in enumerate(halves[j]) if i in frames}
-        if mine:
-            _film(mine, [scs[i] for i in halves[j]], o, _Subpool(pool, halves[j]), policy.name, wheel, expert[j])
+        _film(frames, halves[j], scs, o, pool, policy.name, wheel, expert[j])
 
     views = [({k: v[h] for k, v in obs.items()}, {k: v[h] for k, v in infos.items()}) for h in halves]
     if len(halves) == 1:
@@ -154,12 +154,3 @@ def _round(policy, scs, control, steps, pool, obs, infos, frames, on_step) -> li
             on_step(m)
     return traj
 
-
-class _Subpool:
-    """The top-down views of some of a pool's envs, by their position in that list."""
-
-    def __init__(self, pool: EnvPool, envs: list[int]) -> None:
-        self.pool, self.envs = pool, envs
-
-    def topdown_image(self, k: int) -> np.ndarray:
-        return self.pool.topdown_image(self.envs[k])

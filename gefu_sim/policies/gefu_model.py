@@ -29,9 +29,9 @@ class GefuModel:
         # one thread: 13.7 ms under autocast, 6.5 ms with bf16 weights, 7.4 ms in fp32; batch 8: 13.5
         # against 31 ms fp32). Where bf16 pays (AMX / AVX512-bf16, CUDA): ResNet-50 from batch 1 on,
         # the small quick-profile networks from batch 2 (at batch 1 with two threads fp32 is faster).
-        self._bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
+        bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
         self._bf16_min_batch = 1 if self.meta["backbone"] == "resnet50" else 2
-        self._bf16_model = copy.deepcopy(self.model).to(torch.bfloat16) if self._bf16 else None
+        self._bf16_model = copy.deepcopy(self.model).to(torch.bfloat16) if bf16 else None
         self.window_ms = float(self.meta["window_ms"])
         self.frames = int(self.meta.get("frames", 1))  # K inputs per prediction (Xu et al.'s FCN-LSTM), else 1
         self.last_gate: np.ndarray | None = None  # late fusion: the gate of the last predict_deg, (B,)
@@ -45,7 +45,7 @@ class GefuModel:
         """(B, K·C, S, S) inputs (K frames oldest first; K = 1 but for Xu et al.'s model) → (B,)
         steering-wheel angles in degrees (ISO, + = left)."""
         x = torch.from_numpy(np.ascontiguousarray(inputs)).to(self.device).contiguous(memory_format=torch.channels_last)
-        model = self._bf16_model if self._bf16 and len(x) >= self._bf16_min_batch else self.model
+        model = self._bf16_model if self._bf16_model is not None and len(x) >= self._bf16_min_batch else self.model
         if model is self._bf16_model:
             x = x.to(torch.bfloat16)
         y = model(x).float().cpu().numpy()[:, 0]
