@@ -148,15 +148,19 @@ def expected_data_fingerprint(spec: PolicySpec, profile: str) -> str | None:
 def checkpoint_staleness(spec: PolicySpec, profile: str, training_seed: int = 0) -> str | None:
     """Why the GEFU checkpoint of `spec` does not match what the spec asks for today, or None.
 
-    Compared with its metadata: the training data (the data fingerprint covers every source
+    A checkpoint whose training was interrupted is stale until it resumes and finishes. Then
+    compared with its metadata: the training data (the data fingerprint covers every source
     file and the protocol; where the data is not on this machine, the recorded protocol is
     compared instead). Training settings are not compared: a checkpoint trained with
     `gefu-sim train --epochs N` is what its user asked for. A checkpoint of another model is
     not stale but wrong, and loading it refuses (`load_checkpoint`): rebuilding would
     overwrite a file the spec may have named by mistake."""
-    from gefu_sim.models.checkpoint import read_meta
+    from gefu_sim.models.checkpoint import read_meta, unfinished_training
 
-    meta = read_meta(spec.checkpoint_path(profile, training_seed=training_seed))
+    path = spec.checkpoint_path(profile, training_seed=training_seed)
+    if (unfinished := unfinished_training(path)) is not None:
+        return unfinished
+    meta = read_meta(path)
     expected = expected_data_fingerprint(spec, profile)
     if expected is not None and meta.get("data_fingerprint") != expected:
         return (f"it was trained on other data or an older protocol (data fingerprint {meta.get('data_fingerprint')}, "

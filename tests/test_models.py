@@ -13,7 +13,7 @@ import torch
 from sklearn.metrics import explained_variance_score, mean_squared_error
 
 from gefu_sim.evaluation.metrics import bootstrap, direction_accuracy, explained_variance, rmse
-from gefu_sim.models.checkpoint import CheckpointError, load_checkpoint, load_tensors, save_checkpoint
+from gefu_sim.models.checkpoint import CheckpointError, load_checkpoint, load_tensors, save_checkpoint, unfinished_training
 from gefu_sim.models.networks import GEFU1, GEFU2, PilotNet, build_model, count_parameters
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import train_policy
@@ -132,11 +132,15 @@ def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch
     with pytest.raises(KeyboardInterrupt):
         train_policy(spec(), tiny_cache, profile, tmp_path / "c.safetensors", progress=False)
     assert (tmp_path / "c.resume.safetensors").exists()
+    # the best epoch so far is on disk, but it is not the training's result
+    assert (tmp_path / "c.safetensors").exists()
+    assert "stopped after epoch 1" in unfinished_training(tmp_path / "c.safetensors")
     monkeypatch.setattr(train_mod, "_evaluate", real_evaluate)
     train_policy(spec(), tiny_cache, profile, tmp_path / "c.safetensors", progress=False)
     wc = load_tensors(tmp_path / "c.safetensors")
     assert all(torch.allclose(wa[k].float(), wc[k].float(), atol=1e-6) for k in wa)
     assert not (tmp_path / "c.resume.safetensors").exists()
+    assert unfinished_training(tmp_path / "c.safetensors") is None
 
 
 def torchrun(script: Path, *args: str, timeout_s: float = 180) -> str:

@@ -56,6 +56,28 @@ def read_meta(path: str | Path) -> dict:
     return json.loads(meta["gefu"])
 
 
+def resume_state_path(checkpoint: str | Path) -> Path:
+    """Where a training writing `checkpoint` keeps its per-epoch state until it finishes."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(checkpoint.stem + ".resume.safetensors")
+
+
+def unfinished_training(checkpoint: str | Path) -> str | None:
+    """Why `checkpoint` is not a finished training's result, or None.
+
+    A training saves its best epoch as it goes, so after an interrupt the checkpoint exists and
+    reads well; only the resume state beside it (removed when the training ends) says it is
+    mid-training."""
+    state = resume_state_path(checkpoint)
+    if not state.exists():
+        return None
+    try:
+        done = read_meta(state).get("next_epoch", "?")
+    except CheckpointError:
+        done = "?"
+    return f"its training stopped after epoch {done} and resumes from {state.name}"
+
+
 def load_tensors(path: str | Path) -> dict[str, torch.Tensor]:
     with safe_open(str(path), framework="pt") as f:
         return {k: f.get_tensor(k) for k in f.keys()}

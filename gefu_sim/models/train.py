@@ -40,7 +40,7 @@ from gefu_sim.data.protocol import SLOW, TEST, TRAIN, AugmentConfig
 from gefu_sim.data.reader import DataError
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.models.backbones import input_size_for, learning_rate
-from gefu_sim.models.checkpoint import load_tensors, read_meta, save_checkpoint, save_tensors
+from gefu_sim.models.checkpoint import load_tensors, read_meta, resume_state_path, save_checkpoint, save_tensors
 from gefu_sim.models.networks import architecture_for, build_model, count_parameters, input_channels
 from gefu_sim.models.profiles import TrainProfile
 from gefu_sim.policies.specs import PolicySpec
@@ -219,7 +219,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
     if dev.type == "cuda" and ddp.active:
         dev = torch.device("cuda", ddp.rank % torch.cuda.device_count())
     checkpoint = Path(checkpoint)
-    resume_path = checkpoint.with_name(checkpoint.stem + ".resume.safetensors")
+    resume_path = resume_state_path(checkpoint)
     log_path = Path(log_dir or checkpoint.parent) / f"{checkpoint.stem}.log.csv"
     try:
         cache = Cache(cache_path)
