@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
@@ -25,6 +23,7 @@ from gefu_sim.atomic import atomic_write_text
 from gefu_sim.config import ConfigError, load_json
 from gefu_sim.conventions import DEFAULT_ENVS
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
+from gefu_sim.machine import cpu_has_bf16_matmul, machine_line
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.paths import workspace
@@ -89,10 +88,6 @@ def stage_commits(study: StudyConfig, clock: StageClock) -> list[str]:
             if path.exists():
                 commits.add(str(read_meta(path).get("git_commit", "unknown")))
     return sorted(commits)
-
-
-def machine_line() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None:
@@ -263,6 +258,13 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
     t0 = time.perf_counter()
     results = results_dir()
     clock = StageClock(results / "timings.json", study.name)
+    _log(machine_line())
+    if not cpu_has_bf16_matmul():
+        import torch
+
+        if not torch.cuda.is_available():
+            _log("this CPU has no bf16 matmul (AMX/AVX512-bf16): the models train in fp32, about 2.3x slower than on "
+                 "the CPU the quick study's 150-minute budget is for (README, Results)")
     if sim_cache_is_current(study.profile):
         _log(f"data ({study.profile}): up to date")
         cache_path = sim_cache(study.profile)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from gefu_sim.atomic import atomic_write_text
+from gefu_sim.machine import cpu_has_bf16_matmul, cpu_model
 
 
 def median_seconds(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> float:
@@ -31,7 +32,8 @@ def machine() -> dict:
     return {
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
+        "bf16_matmul": cpu_has_bf16_matmul(),
         "cores_visible": os.cpu_count(),
         "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
     }

@@ -8,8 +8,8 @@ from pathlib import Path
 import torch
 
 from gefu_sim.bench.common import median_seconds, print_table, write_results
+from gefu_sim.machine import cpu_has_bf16_matmul
 from gefu_sim.models.networks import build_model, count_parameters, input_channels
-from gefu_sim.models.train import cpu_has_bf16_matmul
 
 CASES = [  # (model, architecture, backbone, input side, profile, input channels)
     ("GEFU@1", "gefu1", "resnet50", 200, "paper", 3),

@@ -39,21 +39,13 @@ from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.data.protocol import SLOW, TEST, TRAIN, AugmentConfig
 from gefu_sim.data.reader import DataError
 from gefu_sim.data.torch_dataset import CacheDataset
+from gefu_sim.machine import cpu_has_bf16_matmul
 from gefu_sim.models.backbones import input_size_for, learning_rate
 from gefu_sim.models.checkpoint import load_tensors, read_meta, resume_state_path, save_checkpoint, save_tensors
 from gefu_sim.models.networks import architecture_for, build_model, count_parameters, input_channels
 from gefu_sim.models.profiles import TrainProfile
 from gefu_sim.policies.specs import PolicySpec
 from gefu_sim.sensors.inputs import InputSpec
-
-
-def cpu_has_bf16_matmul() -> bool:
-    """AMX-bf16 or AVX512-bf16: where bf16 autocast speeds up convolutions on the CPU."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
