@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from gefu_sim.atomic import atomic_write_text
+from gefu_sim.config import load_json
 from gefu_sim.data.cache import Cache
 from gefu_sim.data.protocol import SLOW, TEST
 from gefu_sim.env.scenario import load_scenario
@@ -469,8 +470,25 @@ def _sweep_lines(summary: dict) -> list[str]:
     return lines + [""]
 
 
-def _sweeps(summaries: list[dict] | None) -> list[str]:
-    """RQ2 from the dose-response curves (results/sweeps/*/summary.json)."""
+def stale_sweep_policies(summary: dict, results: dict, sweeps_dir: Path) -> list[str]:
+    """The sweep's learned policies whose episodes were driven with other weights than the
+    checkpoints in the study's tables (their policy fingerprints differ: the checkpoint was
+    retrained after the sweep ran). A normal `reproduce` redrives them; a report written from
+    stores alone must say so rather than put two sets of weights side by side unmarked."""
+    stale = []
+    for name in summary.get("policies", []):
+        path = sweeps_dir / summary["sweep"] / "closed_loop" / f"{name}.json"
+        if name not in results or not path.exists():
+            continue
+        driven = load_json(path, "rerun the sweep").get("policy_fp")
+        if driven != results[name].get("policy_fp"):
+            stale.append(name)
+    return stale
+
+
+def _sweeps(summaries: list[dict] | None, results: dict | None = None, sweeps_dir: Path | None = None) -> list[str]:
+    """RQ2 from the dose-response curves (results/sweeps/*/summary.json), each marked where its
+    learned policies were driven with earlier checkpoints than the tables'."""
     if not summaries:
         return []
     wins = sum(bool(v) for s in summaries for by in s["fusion_better_than_both"].values() for v in by.values())
@@ -483,6 +501,11 @@ def _sweeps(summaries: list[dict] | None) -> list[str]:
              f"{wins} (sweep, model, metric) combinations" + (" — the honest answer here is that, at this size, it "
                                                                "never is." if not wins else "."), ""]
     for summary in summaries:
+        stale = stale_sweep_policies(summary, results, sweeps_dir) if results and sweeps_dir else []
+        if stale:
+            lines += [f"*In the `{summary['sweep']}` sweep, the episodes of {', '.join(stale)} were driven with earlier "
+                      "checkpoints than the tables above (their policy fingerprints differ); `gefu-sim reproduce` "
+                      "redrives them.*", ""]
         lines += _sweep_lines(summary)
     return lines
 
@@ -558,7 +581,7 @@ def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: 
     lines += _tracks(study, results, results_dir)
     lines += _questions(study, ol, results, claims, rho_off, rho_aut, len(xs))
     lines += _claims(claims)
-    lines += _sweeps(sweeps)
+    lines += _sweeps(sweeps, results, results_dir / "sweeps")
     lines += _differences(study, ol, cache)
     lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits, len(study.sweeps))
     lines += ["## Index", "",

@@ -202,6 +202,27 @@ def test_the_sweeps_section_answers_rq2_from_the_summaries(study):
     assert "fusion is better than both single sensors on 1 (sweep, model, metric) combinations." in text
 
 
+def test_a_sweep_driven_with_earlier_checkpoints_is_marked_in_the_report(study):
+    cache, open_dir, results, clock, root = study
+    results = {p: {**r, "policy_fp": f"fp-{p}"} for p, r in results.items()}
+    driven = root / "sweeps" / "speed" / "closed_loop"
+    driven.mkdir(parents=True)
+    (driven / "aps.json").write_text(json.dumps({"policy_fp": "fp-aps-before-retraining"}))
+    (driven / "dvs.json").write_text(json.dumps({"policy_fp": "fp-dvs"}))
+    summary = {"sweep": "speed", "description": "faster", "param": "speed", "values": [30.0, 90.0], "episodes": 2,
+               "seconds": 10.0, "seed": 100, "plots": [], "policies": ["aps", "dvs", "expert"],
+               "breaking": {"metric": "autonomy_pct", "margin": 10.0, "points": {"aps": None, "dvs": None}},
+               "fusion_better_than_both": {}}
+    path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
+                        "test machine", root, ["abc123"], sweeps=[summary])
+    text = path.read_text()
+    assert "*In the `speed` sweep, the episodes of aps were driven with earlier checkpoints than the tables above" in text
+    (driven / "aps.json").write_text(json.dumps({"policy_fp": "fp-aps"}))  # redriven: no mark
+    text = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick",
+                        clock.stages, "test machine", root, ["abc123"], sweeps=[summary]).read_text()
+    assert "earlier checkpoints" not in text
+
+
 def test_the_open_loop_section_shows_the_spread_over_training_seeds(study):
     cache, open_dir, results, clock, root = study
     with open(open_dir / "metrics.csv") as fh:
