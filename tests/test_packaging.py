@@ -1,6 +1,7 @@
 """Packaging and the repository's shape: the wheel carries the specs, an installed package runs
 from any folder and writes under it, the tracked results stay small, videos play in browsers."""
 
+import json
 import os
 import subprocess
 import sys
@@ -113,3 +114,15 @@ def test_mp4_videos_are_h264(tmp_path):
     with av.open(str(tmp_path / "v.mp4")) as c:  # odd sides lose a row and a column (yuv420p)
         decoded = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
     assert len(decoded) == 5 and decoded[0].shape == (60, 82, 3)
+
+
+def test_the_committed_report_states_every_committed_claim():
+    """results/README.md and results/claims.json are written together by the study: every claim's
+    sentence (its numbers and verdict) is in the report, so neither was edited without the other."""
+    from gefu_sim.evaluation.claims import claim_sentence, validate_claims
+
+    claims = json.loads((ROOT / "results" / "claims.json").read_text())
+    validate_claims(claims)
+    report = (ROOT / "results" / "README.md").read_text()
+    missing = [e["claim"] + " / " + e["condition"] for e in claims["claims"] if claim_sentence(e) not in report]
+    assert not missing, f"{len(missing)} claims of claims.json not stated in results/README.md, e.g. {missing[:3]}"
