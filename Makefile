@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 evaluate: $(STAMP)
 	$(BIN)/gefu-sim evaluate --policy dbl
 
-# The quick study (studies/quick.toml; about 2.5 h on 2 CPU cores, estimated; resumable); writes results/README.md.
+# The quick study (studies/quick.toml; ~136 min on 2 cores with AMX-bf16, see README Results; resumable); writes results/README.md.
 reproduce: $(STAMP)
 	$(BIN)/gefu-sim reproduce --study quick
 
