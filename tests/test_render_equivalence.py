@@ -212,9 +212,14 @@ def test_renders_match_the_references(name, references):
 
 @pytest.mark.parametrize("name", ("day", "night", "tunnel"))
 def test_the_frozen_renderer_still_draws_the_references(name, references):
-    """The benchmark's baseline (gefu_sim/bench/reference_dashcam.py) is the renderer that made them."""
+    """The benchmark's baseline (gefu_sim/bench/reference_dashcam.py) is the renderer that made them.
+    Bit for bit on the machine that wrote the file; on another CPU, numpy's vectorised float math
+    (AVX2 against AVX-512) rounds a few light-mapped pixels across one storage code (measured on an
+    AMD EPYC: night 2 pixels, tunnel 2, of 0.36 M and 0.54 M, each by 1 code = 1/1024 log2), so at
+    most one code on at most 1e-4 of the pixels. A change of the renderer moves far more."""
     images, _, _ = render_poses(name, references[f"{name}/poses"], frozen=True)
-    assert np.array_equal(encode(images), references[f"{name}/images"])
+    diff = np.abs(encode(images).astype(np.int64) - references[f"{name}/images"].astype(np.int64))
+    assert diff.max() <= 1 and (diff > 0).mean() <= 1e-4, f"{name}: max {diff.max()} codes, {(diff > 0).mean():.2e} of pixels"
 
 
 def test_scrolled_maps_equal_maps_drawn_at_once():
