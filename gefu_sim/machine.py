@@ -36,7 +36,7 @@ def cpu_model() -> str:
 
 
 def machine_line() -> str:
-    """One line naming what sets this machine's speed: the same 2-core budget is 2.3× apart
+    """One line naming what sets this machine's speed: the same 2-core budget is ~2.2× apart
     between a CPU with bf16 matmul (models train in bf16) and one without (fp32; README, Results)."""
     bf16 = "bf16 matmul (AMX/AVX512-bf16)" if cpu_has_bf16_matmul() else "no bf16 matmul (models train in fp32)"
     return (f"{platform.machine()} {cpu_model()}, {usable_cores()} cores, {bf16}, "

@@ -263,7 +263,7 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
         import torch
 
         if not torch.cuda.is_available():
-            _log("this CPU has no bf16 matmul (AMX/AVX512-bf16): the models train in fp32, about 2.3x slower than on "
+            _log("this CPU has no bf16 matmul (AMX/AVX512-bf16): the models train in fp32, about 2.2x slower than on "
                  "the CPU the quick study's 150-minute budget is for (README, Results)")
     if sim_cache_is_current(study.profile):
         _log(f"data ({study.profile}): up to date")

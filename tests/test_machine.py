@@ -1,5 +1,5 @@
 """The machine line every timing carries (results/timings.json, bench JSON): the same 2-core
-budget differs 2.3x between CPUs with and without bf16 matmul, so the line must say which."""
+budget differs ~2.2x between CPUs with and without bf16 matmul, so the line must say which."""
 
 from __future__ import annotations
 
