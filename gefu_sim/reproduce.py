@@ -23,7 +23,7 @@ from gefu_sim.atomic import atomic_write_text
 from gefu_sim.config import ConfigError, load_json
 from gefu_sim.conventions import DEFAULT_ENVS
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
-from gefu_sim.machine import cpu_has_bf16_matmul, machine_line
+from gefu_sim.machine import machine_line
 from gefu_sim.models.checkpoint import git_commit, read_meta
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.paths import workspace
@@ -259,12 +259,14 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
     results = results_dir()
     clock = StageClock(results / "timings.json", study.name)
     _log(machine_line())
-    if not cpu_has_bf16_matmul():
-        import torch
+    import torch
 
-        if not torch.cuda.is_available():
-            _log("this CPU has no bf16 matmul (AMX/AVX512-bf16): the models train in fp32, about 2.2x slower than on "
-                 "the CPU the quick study's 150-minute budget is for (README, Results)")
+    from gefu_sim.models.train import use_bf16
+
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")  # as train_policy picks it
+    if not use_bf16(get_profile(study.profile), device):
+        _log("the models train in fp32 here (no bf16 matmul: AMX/AVX512-bf16), about 2.2x slower than on "
+             "the CPU the quick study's 150-minute budget is for (README, Results)")
     if sim_cache_is_current(study.profile):
         _log(f"data ({study.profile}): up to date")
         cache_path = sim_cache(study.profile)
