@@ -114,3 +114,16 @@ def test_the_rule_holds_in_a_real_process(workspace):
                        capture_output=True, text=True, timeout=120, env={**os.environ, "SDL_VIDEODRIVER": "dummy"})
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "--seconds" in r.stderr
+
+
+@pytest.mark.parametrize("argv", [["evaluate", "--policy", "nope"], ["evaluate", "--policy", "expert", "--scenarios", "moon"],
+                                  ["compare", "--policies", "nope"]])
+def test_a_bad_policy_or_scenario_is_refused_before_torch_is_imported(argv):
+    """Naming the policies and scenarios needs no torch: a typo answers in under a second, not
+    after the ~6 s that torch, torchvision and the simulator take to import."""
+    import subprocess
+    import sys
+
+    code = f"import sys; from gefu_sim.cli import main; rc = main({argv!r}); print(rc, 'torch' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.stdout.split() == ["2", "False"], (r.stdout, r.stderr[-2000:])

@@ -12,9 +12,6 @@ from gefu_sim.errors import UserError
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from gefu_sim.evaluation.closed_loop import HEADLINE, evaluate_closed_loop, format_table
-    from gefu_sim.pipeline import ensure_checkpoint, policy_fingerprint
-    from gefu_sim.policies.base import make_policy
     from gefu_sim.study import load_study
 
     spec = load_spec(args.policy)
@@ -25,6 +22,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     args.seconds = plan.seconds if args.seconds is None else args.seconds
     args.seed = plan.seed if args.seed is None else args.seed
     scenarios = scenario_list(args.scenarios or ",".join(study.conditions))
+    # torch, torchvision and the simulator only once the arguments are known good (~6 s to import)
+    from gefu_sim.evaluation.closed_loop import HEADLINE, evaluate_closed_loop, format_table
+    from gefu_sim.pipeline import ensure_checkpoint, policy_fingerprint
+    from gefu_sim.policies.base import make_policy
+
     ensure_checkpoint(spec, args.profile, build=not args.no_build, progress=not args.json)
     policy = make_policy(spec, args.profile, trust_pickle=args.trust_pickle)
     result = evaluate_closed_loop(policy, scenarios, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
@@ -61,9 +63,9 @@ def _cmd_merge(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    names = [load_spec(n).name for n in args.policies.split(",") if n]
     from gefu_sim.evaluation.compare import compare
 
-    names = [load_spec(n).name for n in args.policies.split(",") if n]
     out = compare(names, Path(args.out_dir))
     print(out["table"])
     print(f"wrote {out['md']} and {out['png']}")

@@ -16,10 +16,8 @@ import torchvision
 from torch import nn
 
 from gefu_sim.config import ConfigError
+from gefu_sim.models.profiles import BACKBONES, RESNETS
 
-RESNETS = ("resnet18", "resnet34", "resnet50")
-TRANSFORMERS = ("vit_tiny", "vit_b_16", "swin_t")
-BACKBONES = RESNETS + TRANSFORMERS
 # vit_tiny: 8-px patches of a 64-px input (64 tokens), 6 layers of width 192 with 3 heads: DeiT-Ti's
 # width and heads, half its depth (a few minutes per epoch on 2 cores at the quick profile's size).
 VIT_TINY = {"patch_size": 8, "num_layers": 6, "num_heads": 3, "hidden_dim": 192, "mlp_dim": 768}

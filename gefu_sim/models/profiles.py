@@ -7,6 +7,11 @@ from dataclasses import dataclass
 
 from gefu_sim.config import ConfigError, require
 
+# The backbones gefu_sim/models/backbones.py builds, named here so that validating a spec or a
+# profile needs no torch (importing torch + torchvision takes ~5 s, which a typo should not cost).
+RESNETS = ("resnet18", "resnet34", "resnet50")
+TRANSFORMERS = ("vit_tiny", "vit_b_16", "swin_t")
+BACKBONES = RESNETS + TRANSFORMERS
 
 @dataclass(frozen=True)
 class TrainProfile:

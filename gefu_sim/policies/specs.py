@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gefu_sim.config import from_table, load_toml, require
-from gefu_sim.models.backbones import BACKBONES
+from gefu_sim.models.profiles import BACKBONES, TRANSFORMER
 from gefu_sim.paths import shown_path, spec_names, spec_path, workspace
 from gefu_sim.sensors.inputs import STRATEGIES
 
@@ -45,8 +45,6 @@ class PolicySpec:
         """The backbone this policy trains with under a TrainProfile (PilotNet: none)."""
         if self.model == "pilotnet":
             return "none"
-        from gefu_sim.models.profiles import TRANSFORMER
-
         if self.backbone == "transformer":
             return TRANSFORMER.get(profile.name, "swin_t")
         return profile.backbone if self.backbone == "profile" else self.backbone
