@@ -199,15 +199,19 @@ def test_each_new_model_overfits_a_tiny_cache_and_drives(tiny_cache, tmp_path, n
                         in_channels=x.shape[1] if name not in ARCH else 3)
     opt = torch.optim.Adam(model.parameters(), lr=learning_rate(spec.backbone_for(profile), 1e-3))
     losses = []
-    # the synthetic samples differ little once resized to 32 px (sd across samples 0.017): the ViT
-    # needs ~200 steps to tell them apart, the ResNets fewer than 150
-    for _ in range(250 if name == "cmb_vit" else 150):
+    # until the loss has stayed under a tenth of its start for 10 steps: the ResNets get there in
+    # 15-25 steps, the ViT in ~220 (the synthetic samples differ little once resized to 32 px, sd
+    # across samples 0.017). Stopping there, not at a fixed count, saves ~4 min of the suite on an
+    # fp32 CPU (late: 0.55 s a step).
+    for _ in range(300):
         loss = torch.nn.functional.mse_loss(model(x), y)
         opt.zero_grad()
         loss.backward()
         opt.step()
         losses.append(loss.item())
-    assert min(losses[-10:]) < losses[0] / 10, (losses[0], losses[-10:])
+        if len(losses) > 10 and max(losses[-10:]) < losses[0] / 10:
+            break
+    assert max(losses[-10:]) < losses[0] / 10, (losses[0], losses[-10:])
     train_policy(spec, tiny_cache, profile, spec.checkpoint_path(), progress=False)
     policy = make_policy(spec)
     sc = load_scenario("day")
