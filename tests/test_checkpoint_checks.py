@@ -3,7 +3,6 @@ whether the checkpoint still matches what its policy spec asks for (model, profi
 
 import dataclasses
 import re
-import subprocess
 import sys
 from pathlib import Path
 
@@ -67,7 +66,7 @@ def test_summed_steps_equal_the_window_histogram(tiny_ckpt):
     np.testing.assert_array_equal(policy.window_counts(steps[0]), steps[0])
 
 
-def test_closed_loop_refuses_a_scenario_with_another_step_before_any_work(tiny_ckpt, tmp_path):
+def test_closed_loop_refuses_a_scenario_with_another_step_before_any_work(tiny_ckpt, tmp_path, monkeypatch):
     spec, path = tiny_ckpt
     day = (Path(__file__).parents[1] / "envs" / "day.toml").read_text()
     text = re.sub(r'(?m)^name = .*$', 'name = "day25"\npolicy_hz = 25', day, count=1)
@@ -76,9 +75,11 @@ def test_closed_loop_refuses_a_scenario_with_another_step_before_any_work(tiny_c
     assert sc.policy_hz == 25 and env_control(sc).step_ms == 40.0
     (tmp_path / "tiny.toml").write_text(f'type = "gefu"\ndescription = "t"\nstrategy = "cmb"\ncheckpoint = "{path}"\n'
                                         f'data = "{spec.data}"\n')
-    r = subprocess.run([sys.executable, "-m", "gefu_sim.cli", "evaluate", "--policy", str(tmp_path / "tiny.toml"),
-                        "--scenarios", f"day,{tmp_path / 'day25.toml'}", "--out-dir", str(tmp_path / "out")],
-                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    from cli_inprocess import run_main
+
+    monkeypatch.chdir(tmp_path)
+    r = run_main("evaluate", "--policy", str(tmp_path / "tiny.toml"), "--scenarios", f"day,{tmp_path / 'day25.toml'}",
+                 "--out-dir", str(tmp_path / "out"))
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert len(r.stderr.strip().splitlines()) == 1 and "40 ms policy steps" in r.stderr
     assert not (tmp_path / "out").exists()  # checked before the first scenario ran

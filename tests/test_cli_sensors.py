@@ -48,7 +48,9 @@ def test_events_on_a_folder_of_frames(tmp_path, capsys):
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message):
-    r = run_cli(*args)
+    from cli_inprocess import run_main
+
+    r = run_main(*args)
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1

@@ -20,11 +20,8 @@ from gefu_sim.policies.base import EnvControl, ExpertPolicy, GefuPolicy, Policy,
 from gefu_sim.policies.specs import PolicySpec
 
 sys.path.insert(0, str(Path(__file__).parent))
+from cli_inprocess import run_main as run_cli  # noqa: E402
 from test_models import TINY  # noqa: E402
-
-
-def run_cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "gefu_sim.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_metrics_on_a_hand_made_trajectory():

@@ -1,8 +1,6 @@
 """DDD17 format round trip, padding, clocks, rotation, protocol, cache and bad input."""
 
 import json
-import subprocess
-import sys
 
 import h5py
 import numpy as np
@@ -253,7 +251,9 @@ def test_export_files_read_and_build(tmp_path):
 
 
 def _run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "gefu_sim.cli", *args], capture_output=True, text=True, timeout=300)
+    from cli_inprocess import run_main
+
+    return run_main(*args)
 
 
 @pytest.fixture()

@@ -235,8 +235,7 @@ summary = train_mod.train_policy(spec, {str(tiny_cache)!r}, profile, out / "ckpt
 def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path):
     policy = tmp_path / "tiny_cmb.toml"
     policy.write_text(f'type = "gefu"\ndescription = "t"\nstrategy = "cmb"\ncheckpoint = "{tmp_path}/cmb.safetensors"\n')
-    run = lambda *a: subprocess.run([sys.executable, "-m", "gefu_sim.cli", *a], capture_output=True, text=True,  # noqa: E731
-                                    timeout=600)
+    from cli_inprocess import run_main as run
     r = run("train", "--policy", str(policy), "--data", str(tiny_cache), "--epochs", "1", "--batch-size", "8", "--json")
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads(r.stdout.strip().splitlines()[-1])["epochs"] == 1

@@ -2,8 +2,6 @@
 resume after an interrupt, shards that merge into the unsharded run, torn lines dropped."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -113,9 +111,11 @@ def test_a_torn_last_line_is_dropped_with_a_warning(reference, tmp_path, capsys)
     assert "stored twice with different values" in capsys.readouterr().err
 
 
-def test_merge_cli_refuses_what_is_not_a_store(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "gefu_sim.cli", "merge", str(tmp_path / "none.jsonl")],
-                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+def test_merge_cli_refuses_what_is_not_a_store(tmp_path, monkeypatch):
+    from cli_inprocess import run_main
+
+    monkeypatch.chdir(tmp_path)
+    r = run_main("merge", str(tmp_path / "none.jsonl"))
     assert r.returncode == 2 and "not a store file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
