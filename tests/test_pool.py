@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from gefu_sim import machine
 from gefu_sim.env.scenario import load_scenario
@@ -129,3 +130,36 @@ def test_a_learned_policys_batched_rows_repeat_bit_for_bit(tmp_path):
         again = list(rollout_jobs(policy, jobs, 0.5, pool))
     assert json.dumps(first, sort_keys=True) == json.dumps(again, sort_keys=True)
     assert first[0]["steering_smoothness_deg_per_s"] > 0  # the model steered: the rows are its own
+
+
+class _FailingPolicy(StraightPolicy):
+    """Zero steering that raises on its `fail_at`-th action, in the middle of a round."""
+
+    def __init__(self, fail_at: int) -> None:
+        super().__init__()
+        self.calls, self.fail_at = 0, fail_at
+
+    def act(self, obs, info):
+        self.calls += 1
+        if self.calls == self.fail_at:
+            raise RuntimeError("policy failed")
+        return super().act(obs, info)
+
+
+def test_a_round_abandoned_by_an_exception_leaves_no_stale_reply_in_the_pool():
+    """The policy raises while the other half's step is in flight: the same pool then drives the
+    next policy's episodes exactly as a fresh pool does (its replies are not one behind)."""
+    sc, seeds = load_scenario("lane_keeping"), [0, 1, 2, 3]
+
+    class Shared(_FailingPolicy):  # the round's per-half copies share one call counter
+        def __copy__(self):
+            return self
+
+    with EnvPool(4, workers=2) as pool:
+        with pytest.raises(RuntimeError, match="policy failed"):
+            list(rollout(Shared(fail_at=3), sc, seeds, 1.0, pool))
+        assert pool._in_flight  # half a's step was sent and never received
+        after = list(rollout(StraightPolicy(), sc, seeds, 1.0, pool))
+    with EnvPool(4, workers=2) as fresh:
+        expected = list(rollout(StraightPolicy(), sc, seeds, 1.0, fresh))
+    assert json.dumps(after, sort_keys=True, default=float) == json.dumps(expected, sort_keys=True, default=float)

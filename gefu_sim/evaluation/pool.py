@@ -108,6 +108,7 @@ class EnvPool:
         self._kwargs = {"intervention_offset_m": intervention_offset_m}
         self._local: GefuDrivingEnv | None = None
         self._conns, self._procs = [], []
+        self._in_flight: set[int] = set()  # processes sent a command whose reply is unread
         if n > 1:
             ctx = mp.get_context("forkserver")  # no fork of a process holding torch threads
             for _ in range(max(self.workers, 1)):
@@ -136,11 +137,24 @@ class EnvPool:
             proc, slot = self._where(i)
             shares.setdefault(proc, []).append((slot, arg))
         for proc, share in shares.items():
+            self._drop_abandoned(proc)
             self._conns[proc].send((cmd, share))
+            self._in_flight.add(proc)
+
+    def _drop_abandoned(self, proc: int) -> None:
+        """A reply still unread when the next command goes out was abandoned (an exception, e.g.
+        in the policy, left a round between send_step and recv_step): read and drop it, so the
+        next command is answered with its own reply, never the stale one."""
+        if proc in self._in_flight:
+            self._in_flight.discard(proc)
+            self._conns[proc].recv()
 
     def _recv(self, envs: list[int]) -> list:
         # every process's answer is read before any error is raised, so no pipe keeps a stale one
-        answers = {proc: self._conns[proc].recv() for proc in dict.fromkeys(self._where(i)[0] for i in envs)}
+        answers = {}
+        for proc in dict.fromkeys(self._where(i)[0] for i in envs):
+            answers[proc] = self._conns[proc].recv()
+            self._in_flight.discard(proc)
         for status, reply in answers.values():
             if status != "ok":
                 raise RuntimeError(f"env worker failed:\n{reply}")
@@ -194,6 +208,7 @@ class EnvPool:
         if self.n == 1:
             return self._local.topdown_image()
         proc, slot = self._where(i)
+        self._drop_abandoned(proc)
         self._conns[proc].send(("topdown", slot))
         status, reply = self._conns[proc].recv()
         if status != "ok":
