@@ -35,9 +35,16 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def machine_facts() -> dict:
+    """What sets this machine's speed, as data: the benchmarks' JSON records it, `machine_line`
+    says it in one line."""
+    return {"arch": platform.machine(), "cpu": cpu_model(), "cores": usable_cores(),
+            "bf16_matmul": cpu_has_bf16_matmul(), "python": platform.python_version()}
+
+
 def machine_line() -> str:
     """One line naming what sets this machine's speed: the same 2-core budget is ~2.2× apart
     between a CPU with bf16 matmul (models train in bf16) and one without (fp32; README, Results)."""
-    bf16 = "bf16 matmul (AMX/AVX512-bf16)" if cpu_has_bf16_matmul() else "no bf16 matmul (models train in fp32)"
-    return (f"{platform.machine()} {cpu_model()}, {usable_cores()} cores, {bf16}, "
-            f"Python {platform.python_version()}")
+    m = machine_facts()
+    bf16 = "bf16 matmul (AMX/AVX512-bf16)" if m["bf16_matmul"] else "no bf16 matmul (models train in fp32)"
+    return f"{m['arch']} {m['cpu']}, {m['cores']} cores, {bf16}, Python {m['python']}"

@@ -20,3 +20,14 @@ def test_machine_line_names_the_cpu_and_whether_models_train_in_bf16(monkeypatch
     assert "AMD EPYC" in machine.machine_line() and "no bf16 matmul (models train in fp32)" in machine.machine_line()
     monkeypatch.setattr(machine, "_cpuinfo", lambda: "")  # no /proc/cpuinfo: the architecture, no crash
     assert machine.cpu_model() and not machine.cpu_has_bf16_matmul()
+
+
+def test_the_benchmarks_record_the_facts_the_machine_line_states(monkeypatch):
+    from gefu_sim.bench.common import machine as bench_machine
+
+    monkeypatch.setattr(machine, "_cpuinfo", lambda: AVX2)
+    facts = bench_machine()
+    assert {k: facts[k] for k in machine.machine_facts()} == machine.machine_facts()
+    assert facts["cpu"] == "AMD EPYC" and facts["bf16_matmul"] is False and facts["cores"] == machine.usable_cores()
+    line = machine.machine_line()
+    assert all(str(facts[k]) in line for k in ("arch", "cpu", "cores", "python"))

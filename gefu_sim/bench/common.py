@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -13,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from gefu_sim.atomic import atomic_write_text
-from gefu_sim.machine import cpu_has_bf16_matmul, cpu_model
+from gefu_sim.machine import machine_facts
 
 
 def median_seconds(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> float:
@@ -29,14 +28,10 @@ def median_seconds(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) 
 
 
 def machine() -> dict:
-    return {
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "cpu": cpu_model(),
-        "bf16_matmul": cpu_has_bf16_matmul(),
-        "cores_visible": os.cpu_count(),
-        "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-    }
+    """gefu_sim.machine's facts, plus what a benchmark's reader may ask about: numpy, and the
+    cores the OS shows beside the ones this process may use."""
+    return {**machine_facts(), "numpy": np.__version__, "cores_visible": os.cpu_count(),
+            "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None}
 
 
 def pin_one_core() -> None:
