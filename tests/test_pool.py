@@ -163,3 +163,30 @@ def test_a_round_abandoned_by_an_exception_leaves_no_stale_reply_in_the_pool():
     with EnvPool(4, workers=2) as fresh:
         expected = list(rollout(StraightPolicy(), sc, seeds, 1.0, fresh))
     assert json.dumps(after, sort_keys=True, default=float) == json.dumps(expected, sort_keys=True, default=float)
+
+
+def test_each_round_gets_the_inference_threads_its_own_size_leaves(monkeypatch):
+    """5 episodes on a pool of 4 envs in 2 processes, 3 usable cores: the full round takes turns
+    in halves (1 thread beside the 2 busy processes), the last round of 1 steps in lockstep (all
+    3 cores while its env waits)."""
+    import torch
+
+    from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
+
+    class Counting(StraightPolicy):
+        threads: list  # shared by the round's shallow copies
+
+        def act(self, obs, info):
+            self.threads.append((len(info["lateral_offset_m"]), torch.get_num_threads()))
+            return super().act(obs, info)
+
+    policy = Counting()
+    policy.threads = []
+    before = torch.get_num_threads()
+    with EnvPool(4, workers=2) as pool:
+        monkeypatch.setattr(machine.os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+        evaluate_closed_loop(policy, [load_scenario("lane_keeping")], episodes=5, seconds=0.25, pool=pool,
+                             out_dir=None, progress=False)
+    assert {threads for batch, threads in policy.threads if batch == 2} == {1}  # the halves of the full round
+    assert {threads for batch, threads in policy.threads if batch == 1} == {3}  # the last round, in lockstep
+    assert torch.get_num_threads() == before

@@ -132,14 +132,18 @@ def _run_local(policy: Policy, scs: dict, todo: list, seed: int, seconds, n_envs
     pool = pool or EnvPool(min(n_envs, len(todo)), intervention_offset_m=INTERVENTION_OFFSET_M)
     torch = sys.modules.get("torch")  # loaded by a learned policy; the expert never imports it
     threads = torch.get_num_threads() if torch else None
-    if torch:  # inference beside the env processes gets the cores they leave
-        torch.set_num_threads(inference_threads(pool.n, pool.workers))
+
+    def size_threads(m: int) -> None:  # inference beside a round's busy env processes gets the cores they leave
+        if torch:
+            torch.set_num_threads(inference_threads(m, pool.workers))
+
     # numpy's BLAS threads spin between calls: beside the env processes they only steal cores.
     blas = threadpool_limits(1, user_api="blas")
     # a filmed scenario's first episode, if it is among the remaining ones
     films = {(name, s): [] for name, s in todo if s == seed and name in filmed} if video_dir is not None else {}
     try:
-        for row in rollout_jobs(policy, [(scs[name], s) for name, s in todo], seconds, pool, films, bar.update):
+        for row in rollout_jobs(policy, [(scs[name], s) for name, s in todo], seconds, pool, films, bar.update,
+                                size_threads):
             keep(row)
             frames = films.pop((row["scenario"], row["seed"]), None)
             if frames:

@@ -44,7 +44,7 @@ def rollout(policy: Policy, sc: Scenario, seeds: list[int], seconds: float | Non
 
 
 def rollout_jobs(policy: Policy, jobs: list[tuple[Scenario, int]], seconds: float | None, pool: EnvPool,
-                 films: dict | None = None, on_step=None) -> Iterator[dict]:
+                 films: dict | None = None, on_step=None, on_round=None) -> Iterator[dict]:
     """Drive one episode per (scenario, seed) job, in rounds of up to `pool.n` episodes driven
     together (`_round`), and yield each episode's row ({"scenario", "seed", **metrics}) as its
     round ends.
@@ -59,7 +59,9 @@ def rollout_jobs(policy: Policy, jobs: list[tuple[Scenario, int]], seconds: floa
     seconds: episode length (None: each scenario's). films: {(scenario name, seed): list} for the
     episodes to film; each list receives that episode's first VIDEO_SECONDS as RGB uint8 panels
     (only filmed envs render their top-down view). on_step(k): called with the number of
-    episodes that advanced one policy step (progress).
+    episodes that advanced one policy step (progress). on_round(m): called before each round
+    with its number of envs (the caller sizes inference threads for it: a last, smaller round
+    may step in lockstep where a full one takes turns).
     """
     groups: dict[tuple, list[tuple[Scenario, int]]] = {}
     for sc, seed in jobs:  # in order of first appearance
@@ -69,6 +71,8 @@ def rollout_jobs(policy: Policy, jobs: list[tuple[Scenario, int]], seconds: floa
         for first in range(0, len(group), pool.n):
             batch = group[first:first + pool.n]
             scs, seeds = [sc for sc, _ in batch], [seed for _, seed in batch]
+            if on_round is not None:
+                on_round(len(batch))
             obs, infos = pool.reset(scs, seeds, length_s, events=policy.needs_events)
             frames = {i: films[(sc.name, seed)] for i, (sc, seed) in enumerate(batch)
                       if films and (sc.name, seed) in films}
