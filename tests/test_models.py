@@ -275,3 +275,26 @@ def test_validation_is_the_last_fifth_of_each_training_stretch():
     assert phase.min() == 32.0 and phase.max() == 39.5
     whole = t_val[rec_val == 1]
     assert np.array_equal(whole, np.concatenate([np.arange(48.0, 60.0, 0.5), np.arange(84.0, 90.0, 0.5)]))
+
+
+def test_bf16_inference_runs_a_bf16_copy_close_to_the_fp32_model(tiny_cache, tmp_path):
+    """Where a checkpoint's profile says bf16 (as "auto" does on AMX), GefuModel predicts batches
+    of >= 2 with a bf16 copy of the weights (the open loop's batches of 64, the closed loop's
+    halves) and single inputs with the fp32 model; the copy's angles stay within bf16 rounding of
+    the fp32 ones."""
+    from gefu_sim.policies.gefu_model import GefuModel
+
+    ckpt = tmp_path / "bf16.safetensors"
+    train_policy(spec(), tiny_cache, get_profile("quick", **{**TINY, "epochs": 1, "bf16": "on"}), ckpt, progress=False)
+    m = GefuModel(ckpt, strategy="cmb")
+    assert m._bf16_model is not None and next(m._bf16_model.parameters()).dtype == torch.bfloat16
+    assert next(m.model.parameters()).dtype == torch.float32
+    x = np.random.default_rng(0).random((16, 3, 32, 32), dtype=np.float32)
+    with torch.no_grad():
+        fp32 = m.label_scaling.degrees(m.model(torch.from_numpy(x)).numpy()[:, 0])
+    np.testing.assert_allclose(m.predict_deg(x[:1]), fp32[:1], rtol=1e-5, atol=1e-4)  # batch 1: fp32
+    bf16 = m.predict_deg(x)
+    assert not np.array_equal(bf16, fp32)  # the copy did run
+    # bf16 keeps 8 bits of mantissa (~0.4 % per rounding); through a ResNet-18 that came to 0.24 deg
+    # against a spread of 4.8 deg here: the bound is 4x that, far below what wrong weights would give
+    assert np.max(np.abs(bf16 - fp32)) < 0.1 * (np.ptp(fp32) + np.mean(np.abs(fp32))), (bf16, fp32)
