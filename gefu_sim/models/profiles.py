@@ -13,6 +13,7 @@ RESNETS = ("resnet18", "resnet34", "resnet50")
 TRANSFORMERS = ("vit_tiny", "vit_b_16", "swin_t")
 BACKBONES = RESNETS + TRANSFORMERS
 
+
 @dataclass(frozen=True)
 class TrainProfile:
     name: str
