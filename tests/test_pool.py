@@ -148,7 +148,7 @@ class _FailingPolicy(StraightPolicy):
 
 def test_a_round_abandoned_by_an_exception_leaves_no_stale_reply_in_the_pool():
     """The policy raises while the other half's step is in flight: the same pool then drives the
-    next policy's episodes exactly as a fresh pool does (its replies are not one behind)."""
+    next policy's episodes exactly as it did before the failure (its replies are not one behind)."""
     sc, seeds = load_scenario("lane_keeping"), [0, 1, 2, 3]
 
     class Shared(_FailingPolicy):  # the round's per-half copies share one call counter
@@ -156,12 +156,11 @@ def test_a_round_abandoned_by_an_exception_leaves_no_stale_reply_in_the_pool():
             return self
 
     with EnvPool(4, workers=2) as pool:
+        expected = list(rollout(StraightPolicy(), sc, seeds, 0.5, pool))  # as a fresh pool drives them
         with pytest.raises(RuntimeError, match="policy failed"):
-            list(rollout(Shared(fail_at=3), sc, seeds, 1.0, pool))
+            list(rollout(Shared(fail_at=3), sc, seeds, 0.5, pool))
         assert pool._in_flight  # half a's step was sent and never received
-        after = list(rollout(StraightPolicy(), sc, seeds, 1.0, pool))
-    with EnvPool(4, workers=2) as fresh:
-        expected = list(rollout(StraightPolicy(), sc, seeds, 1.0, fresh))
+        after = list(rollout(StraightPolicy(), sc, seeds, 0.5, pool))
     assert json.dumps(after, sort_keys=True, default=float) == json.dumps(expected, sort_keys=True, default=float)
 
 
