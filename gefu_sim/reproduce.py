@@ -259,12 +259,9 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
     results = results_dir()
     clock = StageClock(results / "timings.json", study.name)
     _log(machine_line())
-    import torch
+    from gefu_sim.models.train import default_device, use_bf16
 
-    from gefu_sim.models.train import use_bf16
-
-    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")  # as train_policy picks it
-    if not use_bf16(get_profile(study.profile), device):
+    if not use_bf16(get_profile(study.profile), default_device()):  # the device train_policy picks
         _log("the models train in fp32 here (no bf16 matmul: AMX/AVX512-bf16), about 2.2x slower than on "
              "the CPU the quick study's 150-minute budget is for (README, Results)")
     if sim_cache_is_current(study.profile):

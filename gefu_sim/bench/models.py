@@ -10,6 +10,7 @@ import torch
 from gefu_sim.bench.common import median_seconds, print_table, write_results
 from gefu_sim.machine import cpu_has_bf16_matmul
 from gefu_sim.models.networks import build_model, count_parameters, input_channels
+from gefu_sim.models.train import default_device
 
 CASES = [  # (model, architecture, backbone, input side, profile, input channels)
     ("GEFU@1", "gefu1", "resnet50", 200, "paper", 3),
@@ -70,7 +71,7 @@ def measure(arch: str, backbone: str, side: int, channels: int, bf16: bool, repe
 
 
 def run(out_dir: Path, repeats: int = 5) -> list[dict]:
-    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = default_device()
     rows = []
     for name, arch, backbone, side, profile, channels in CASES:
         fp32 = measure(arch, backbone, side, channels, False, repeats, device)

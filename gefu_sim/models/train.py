@@ -48,6 +48,12 @@ from gefu_sim.policies.specs import PolicySpec
 from gefu_sim.sensors.inputs import InputSpec
 
 
+def default_device(device: str | None = None) -> torch.device:
+    """`device` if given, else CUDA where there is one, else the CPU: where training, inference
+    and their benchmarks run."""
+    return torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+
+
 def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
     if profile.bf16 != "auto":
         return profile.bf16 == "on"
@@ -207,7 +213,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                  device: str | None = None, log_dir: str | Path | None = None) -> dict:
     """Train `spec` on the cache; writes the best checkpoint and returns a summary."""
     ddp = _Distributed()
-    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    dev = default_device(device)
     if dev.type == "cuda" and ddp.active:
         dev = torch.device("cuda", ddp.rank % torch.cuda.device_count())
     checkpoint = Path(checkpoint)

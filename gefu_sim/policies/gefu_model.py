@@ -12,14 +12,14 @@ import torch
 from gefu_sim.data.protocol import LabelScaling
 from gefu_sim.models.checkpoint import load_checkpoint
 from gefu_sim.models.profiles import TrainProfile
-from gefu_sim.models.train import use_bf16
+from gefu_sim.models.train import default_device, use_bf16
 from gefu_sim.sensors.inputs import EventScaling, InputSpec, build_input
 
 
 class GefuModel:
     def __init__(self, checkpoint: str | Path, strategy: str | None = None, device: str | None = None) -> None:
         self.model, self.meta = load_checkpoint(checkpoint, strategy=strategy)
-        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = default_device(device)
         self.model.to(self.device).to(memory_format=torch.channels_last)
         self.spec = InputSpec(**self.meta["input"])
         self.event_scaling = EventScaling.from_dict(self.meta["event_scaling"])
