@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from cli_inprocess import run_main as _run_cli
 from gefu_sim.data.cache import Cache, build_cache, fingerprint
 from gefu_sim.data.ddd17_format import BLOCK_ROWS, CHUNK_ROWS, DEVICE_WRAP_US, DVS_SHAPE, EXPORT_SIGNALS, HEADER, SIGNALS
 from gefu_sim.data.protocol import (
@@ -248,12 +249,6 @@ def test_export_files_read_and_build(tmp_path):
     summary = build_cache([tmp_path / "e_export.hdf5"], tmp_path / "c.h5",
                           ProtocolConfig(sequence_s=1.0, train_s=0.5), progress=False)
     assert summary["samples"] == 40
-
-
-def _run_cli(*args):
-    from cli_inprocess import run_main
-
-    return run_main(*args)
 
 
 @pytest.fixture()
