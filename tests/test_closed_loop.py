@@ -305,7 +305,7 @@ from gefu_sim.policies.base import SB3Policy
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
 if __name__ == "__main__":
     s = train_baseline("state", Path({str(tmp_path / 'ppo.safetensors')!r}), max_timesteps=512, chunk=512, n_envs=2,
-                       curve_dir=Path({str(tmp_path)!r}), progress=False)
+                       curve_dir=Path({str(tmp_path)!r}), progress=False, check_s=2.0)
     r = evaluate_closed_loop(SB3Policy("ppo", Path(s["out"]), "state"), ["day"], episodes=1, seconds=2, n_envs=1,
                              out_dir=None, progress=False)
     print(s["timesteps"], r["scenarios"]["day"]["elapsed_s"])

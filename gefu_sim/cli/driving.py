@@ -100,7 +100,7 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
                         checkpoint="checkpoints/{name}.safetensors")
     out = Path(args.out) if args.out else spec.checkpoint_path()
     summary = train_baseline(args.obs, out, scenario=args.scenario, max_timesteps=args.timesteps, seed=args.seed,
-                             curve_dir=Path("results") / "closed_loop")
+                             curve_dir=Path("results") / "closed_loop", resume=not args.no_resume)
     print(f"wrote {summary['out']} after {summary['timesteps']} steps; keeps the lane on {args.scenario}: "
           f"{summary['keeps_lane']}; curve in results/closed_loop/{out.stem}_curve.png")
     return 0
@@ -161,4 +161,6 @@ def add_parsers(sub) -> None:
     b.add_argument("--timesteps", type=number(int, 1), default=None, help="budget (default 200k for state, 20k for images)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", default=None)
+    b.add_argument("--no-resume", action="store_true",
+                   help="start over even if an interrupted run left a resume file beside --out")
     b.set_defaults(func=_cmd_baseline)

@@ -78,6 +78,41 @@ def unfinished_training(checkpoint: str | Path) -> str | None:
     return f"its training stopped after epoch {done} and resumes from {state.name}"
 
 
+def optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict, dict]:
+    """An optimizer's state as safetensors tensors (`optim.<param index>.<name>`) and JSON (the
+    param groups and the non-tensor state), for a resume file: no pickle."""
+    state = opt.state_dict()
+    tensors, scalars = {}, {}
+    for i, st in state["state"].items():
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"optim.{i}.{k}"] = v
+            else:
+                scalars[f"{i}.{k}"] = v
+    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
+
+
+def restore_optimizer(opt: torch.optim.Optimizer, tensors: dict, meta: dict) -> None:
+    """The inverse of `optimizer_tensors`, into an optimizer over the same parameters."""
+    state: dict = {}
+    for key, v in tensors.items():
+        if key.startswith("optim."):
+            _, i, k = key.split(".", 2)
+            state.setdefault(int(i), {})[k] = v
+    for key, v in meta["scalars"].items():
+        i, k = key.split(".", 1)
+        state.setdefault(int(i), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    # Saved tensors come back contiguous; give each moment buffer its parameter's strides
+    # (channels_last convolutions), which the fused Adam kernel assumes.
+    for group in opt.param_groups:
+        for param in group["params"]:
+            st = opt.state.get(param, {})
+            for k, v in st.items():
+                if torch.is_tensor(v) and v.shape == param.shape:
+                    st[k] = torch.empty_like(param).copy_(v)
+
+
 def load_tensors(path: str | Path) -> dict[str, torch.Tensor]:
     with safe_open(str(path), framework="pt") as f:
         return {k: f.get_tensor(k) for k in f.keys()}

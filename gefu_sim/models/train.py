@@ -41,7 +41,15 @@ from gefu_sim.data.reader import DataError
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.machine import cpu_has_bf16_matmul
 from gefu_sim.models.backbones import input_size_for, learning_rate
-from gefu_sim.models.checkpoint import load_tensors, read_meta, resume_state_path, save_checkpoint, save_tensors
+from gefu_sim.models.checkpoint import (
+    load_tensors,
+    optimizer_tensors,
+    read_meta,
+    restore_optimizer,
+    resume_state_path,
+    save_checkpoint,
+    save_tensors,
+)
 from gefu_sim.models.networks import architecture_for, build_model, count_parameters, input_channels
 from gefu_sim.models.profiles import TrainProfile
 from gefu_sim.policies.specs import PolicySpec
@@ -176,38 +184,6 @@ def _average_batchnorm_statistics(model: torch.nn.Module, ddp: _Distributed, dev
             offset += b.numel()
 
 
-def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict, dict]:
-    state = opt.state_dict()
-    tensors, scalars = {}, {}
-    for i, st in state["state"].items():
-        for k, v in st.items():
-            if torch.is_tensor(v):
-                tensors[f"optim.{i}.{k}"] = v
-            else:
-                scalars[f"{i}.{k}"] = v
-    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
-
-
-def _restore_optimizer(opt: torch.optim.Optimizer, tensors: dict, meta: dict) -> None:
-    state: dict = {}
-    for key, v in tensors.items():
-        if key.startswith("optim."):
-            _, i, k = key.split(".", 2)
-            state.setdefault(int(i), {})[k] = v
-    for key, v in meta["scalars"].items():
-        i, k = key.split(".", 1)
-        state.setdefault(int(i), {})[k] = v
-    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
-    # Saved tensors come back contiguous; give each moment buffer its parameter's strides
-    # (channels_last convolutions), which the fused Adam kernel assumes.
-    for group in opt.param_groups:
-        for param in group["params"]:
-            st = opt.state.get(param, {})
-            for k, v in st.items():
-                if torch.is_tensor(v) and v.shape == param.shape:
-                    st[k] = torch.empty_like(param).copy_(v)
-
-
 def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile, checkpoint: str | Path,
                  seed: int = 0, resume: bool = True, progress: bool = True, imagenet_weights: str | None = None,
                  device: str | None = None, log_dir: str | Path | None = None) -> dict:
@@ -263,7 +239,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
             if rmeta.get("config") == config:
                 tensors = load_tensors(resume_path)
                 model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-                _restore_optimizer(opt, tensors, rmeta["optimizer"])
+                restore_optimizer(opt, tensors, rmeta["optimizer"])
                 sched.load_state_dict(rmeta["scheduler"])
                 start_epoch, best, bad_epochs = rmeta["next_epoch"], rmeta["best"], rmeta["bad_epochs"]
                 if ddp.rank == 0 and progress:
@@ -343,7 +319,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                         "event_scaling": cache.event_scaling.to_dict(), "label_scaling": cache.label_scaling.to_dict(),
                         "conditions": cache.conditions, "epoch": epoch + 1, "val_loss": val_loss,
                         "val_rmse_deg": rmse_deg, "parameters": count_parameters(model), "data": str(cache_path)})
-                opt_tensors, opt_meta = _optimizer_tensors(opt)
+                opt_tensors, opt_meta = optimizer_tensors(opt)
                 save_tensors(resume_path, {**{f"model.{k}": v for k, v in model.state_dict().items()}, **opt_tensors},
                              {"config": config, "optimizer": opt_meta, "scheduler": sched.state_dict(),
                               "next_epoch": epoch + 1, "best": best, "bad_epochs": bad_epochs})

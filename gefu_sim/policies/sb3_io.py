@@ -9,8 +9,8 @@ constructor arguments, the observation normalisation (VecNormalize statistics, i
 used it), the SB3 version and the format tag. Classes are named, and only names from the
 allowlists below are accepted, so metadata cannot make the loader import anything.
 
-The file is for inference: the optimizer state and the rollout buffer are not kept (training
-restarts from scratch; nothing in gefu-sim resumes PPO training).
+The file is for inference: the optimizer state and the rollout buffer are not kept (an
+interrupted training resumes from its own resume file instead: sb3_train).
 
 Tensor keys: `policy.<state_dict key>`; `obs_normalization.mean` / `.var` (float64, the
 observation shape) when the metadata has an `obs_normalization`.

@@ -9,22 +9,42 @@ ahead, speed) and runs without rendering; the image baselines use SB3's CnnPolic
 (one deterministic 20 s episode without leaving the road and mean |offset| < 0.5 m) or the
 step budget is spent; the training curve goes to CSV and PNG. Saved as safetensors + JSON
 metadata (sb3_io), never SB3's pickled zip.
+
+Resume: after each chunk the policy, its Adam state, the step count, the episode statistics and
+the curve go to `<out stem>.resume.safetensors` (removed when training ends); an interrupted
+run continues from its last finished chunk. Each chunk starts from reset envs and reseeded
+generators (seed + 1000 × chunk index), which is what makes a resumed run equal, weight for
+weight, to one that was never interrupted: nothing lives across a chunk boundary but what the
+resume file holds.
 """
 
 from __future__ import annotations
 
 import csv
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 
 from gefu_sim.atomic import atomic_open, atomic_path
 from gefu_sim.config import ConfigError
+from gefu_sim.errors import CheckpointError
+from gefu_sim.models.checkpoint import (
+    load_tensors,
+    optimizer_tensors,
+    read_meta,
+    restore_optimizer,
+    resume_state_path,
+    save_tensors,
+)
 from gefu_sim.policies.sb3_io import SUFFIX, save_agent
 from gefu_sim.policies.sb3_obs import SB3Observation
 
 PPO_SETTINGS = dict(n_steps=128, batch_size=64, n_epochs=10, learning_rate=5e-4, gamma=0.9, verbose=0)
 KEEPS_LANE_M = 0.5
+CHECK_EPISODE_S = 30.0  # each of the lane-keeping check's two episodes
+RESUME_FORMAT = "gefu-sim sb3 resume v1"
+CHUNK_SEED_STRIDE = 1000  # chunk k's envs reset with seed + 1000 k + env index: no two chunks share a road
 
 
 def _make(obs: str, scenario: str, seed: int, episode_s: float):
@@ -40,7 +60,8 @@ def _make(obs: str, scenario: str, seed: int, episode_s: float):
     return thunk
 
 
-def lane_keeping_check(model, obs: str, scenario: str = "day", seeds=(123, 456), episode_s: float = 30.0) -> dict:
+def lane_keeping_check(model, obs: str, scenario: str = "day", seeds=(123, 456),
+                       episode_s: float = CHECK_EPISODE_S) -> dict:
     """Deterministic episodes on roads the agent did not train on."""
     offsets, left, steps = [], False, 0
     for seed in seeds:
@@ -58,11 +79,58 @@ def lane_keeping_check(model, obs: str, scenario: str = "day", seeds=(123, 456),
     return {"left_road": left, "mean_abs_offset_m": float(np.mean(offsets)), "steps": steps}
 
 
+def keeps_lane(point: dict) -> bool:
+    """Whether a curve point's check passed: the stopping rule."""
+    return not point["check_left_road"] and point["check_mean_abs_offset_m"] < KEEPS_LANE_M
+
+
+def _resume_config(obs: str, scenario: str, seed: int, chunk: int, n_envs: int, check_s: float) -> dict:
+    """What a resume file must have been written with to be continued (the step budget may change)."""
+    import stable_baselines3
+
+    return {"format": RESUME_FORMAT, "obs": obs, "scenario": scenario, "seed": seed, "chunk": chunk, "n_envs": n_envs,
+            "check_s": check_s, "ppo": PPO_SETTINGS, "stable_baselines3": stable_baselines3.__version__}
+
+
+def _read_resume(path: Path, config: dict) -> dict | None:
+    """The resume file's metadata if it continues this run; None when there is none or it was
+    written with other settings (then training starts over and overwrites it)."""
+    if not path.exists():
+        return None
+    try:
+        meta = read_meta(path)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{exc}; delete it or pass --no-resume to start over") from None
+    return meta if meta.get("config") == config else None
+
+
+def _save_resume(path: Path, model, config: dict, curve: list[dict]) -> None:
+    opt_tensors, opt_meta = optimizer_tensors(model.policy.optimizer)
+    policy = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
+    save_tensors(path, {**policy, **opt_tensors}, {
+        "config": config, "optimizer": opt_meta, "curve": curve, "num_timesteps": model.num_timesteps,
+        "episode_num": model._episode_num, "n_updates": model._n_updates, "ep_info": list(model.ep_info_buffer)})
+
+
+def _restore(model, path: Path, meta: dict) -> list[dict]:
+    """Load a resume file into a freshly built PPO; returns the curve so far."""
+    tensors = load_tensors(path)
+    model.policy.load_state_dict({k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")})
+    restore_optimizer(model.policy.optimizer, tensors, meta["optimizer"])
+    model.num_timesteps, model._episode_num, model._n_updates = meta["num_timesteps"], meta["episode_num"], meta["n_updates"]
+    model.ep_info_buffer = deque(meta["ep_info"], maxlen=model._stats_window_size)
+    model.ep_success_buffer = deque(maxlen=model._stats_window_size)
+    return meta["curve"]
+
+
 def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: int | None = None, chunk: int = 10_240,
-                   n_envs: int = 2, seed: int = 0, curve_dir: Path | None = None, progress: bool = True) -> dict:
+                   n_envs: int = 2, seed: int = 0, curve_dir: Path | None = None, progress: bool = True,
+                   resume: bool = True, check_s: float = CHECK_EPISODE_S) -> dict:
     """Train PPO on `obs` (state|aps|dvs) until it keeps the lane or `max_timesteps` env steps
-    (None: 200k for state, 20k for images) are spent, in chunks of `chunk` steps; save it to
-    `out` (.safetensors, with its .json) and the curve to `curve_dir`."""
+    (None: 200k for state, 20k for images) are spent, in chunks of `chunk` steps, each followed
+    by the lane-keeping check (two `check_s` episodes); save it to `out` (.safetensors, with its
+    .json) and the curve to `curve_dir`. With `resume`, an interrupted run's resume file beside
+    `out` is continued from its last finished chunk."""
     # Every argument is checked before an env process starts or a file is written: a bad
     # budget used to save an untrained agent under the real name. ConfigError is a ValueError
     # for callers and a one-line UserError at the CLI.
@@ -70,46 +138,58 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
         raise ConfigError(f"--obs must be state, aps or dvs, got {obs!r}")
     if max_timesteps is not None and max_timesteps <= 0:
         raise ConfigError(f"--timesteps must be > 0, got {max_timesteps}")
-    if chunk <= 0 or n_envs <= 0:
-        raise ConfigError(f"chunk and n_envs must be > 0, got chunk={chunk}, n_envs={n_envs}")
+    if chunk <= 0 or n_envs <= 0 or check_s <= 0:
+        raise ConfigError(f"chunk, n_envs and check_s must be > 0, got chunk={chunk}, n_envs={n_envs}, check_s={check_s}")
     out = Path(out)
     if out.suffix != SUFFIX:
         raise ConfigError(f"{out}: an agent file must end in {SUFFIX} (SB3's .zip loads through pickle); "
                           f"change --out or the policy spec's checkpoint")
+    resume_path = resume_state_path(out)
+    config = _resume_config(obs, scenario, seed, chunk, n_envs, check_s)
+    state = _read_resume(resume_path, config) if resume else None  # a corrupt one is refused before any env starts
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import SubprocVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if max_timesteps is None:
         max_timesteps = 200_000 if obs == "state" else 20_480
     episode_s = 20.0
-    env = SubprocVecEnv([_make(obs, scenario, seed + i, episode_s) for i in range(n_envs)])
+    # one env steps in this process: a worker process would only add its start (~4 s) and a pipe
+    thunks = [_make(obs, scenario, seed + i, episode_s) for i in range(n_envs)]
+    env = SubprocVecEnv(thunks) if n_envs > 1 else DummyVecEnv(thunks)
     policy = "MlpPolicy" if obs == "state" else "CnnPolicy"
     kwargs = {"net_arch": dict(pi=[256, 256], vf=[256, 256])} if obs == "state" else {}
     model = PPO(policy, env, policy_kwargs=kwargs, seed=seed, device="cpu", **PPO_SETTINGS)
-    curve, trained, check = [], 0, {}
+    curve: list[dict] = []
     try:
-        while trained < max_timesteps:
+        if state is not None:
+            curve = _restore(model, resume_path, state)
+            if progress:
+                print(f"resuming {obs} PPO at {model.num_timesteps} steps (chunk {len(curve) + 1})")
+        while not (curve and (keeps_lane(curve[-1]) or model.num_timesteps >= max_timesteps)):
+            model.set_random_seed(seed + CHUNK_SEED_STRIDE * len(curve))
+            model._last_obs = None  # SB3's learn() resets the envs, with the seeds just set
             model.learn(total_timesteps=chunk, reset_num_timesteps=False, progress_bar=False)
-            trained = model.num_timesteps
             rewards = [ep["r"] for ep in model.ep_info_buffer]
             lengths = [ep["l"] for ep in model.ep_info_buffer]
-            check = lane_keeping_check(model, obs, scenario)
-            curve.append({"timesteps": trained, "ep_rew_mean": float(np.mean(rewards)) if rewards else float("nan"),
+            check = lane_keeping_check(model, obs, scenario, episode_s=check_s)
+            curve.append({"timesteps": model.num_timesteps,
+                          "ep_rew_mean": float(np.mean(rewards)) if rewards else float("nan"),
                           "ep_len_mean": float(np.mean(lengths)) if lengths else float("nan"),
                           "check_mean_abs_offset_m": check["mean_abs_offset_m"], "check_left_road": check["left_road"]})
+            _save_resume(resume_path, model, config, curve)
             if progress:
                 c = curve[-1]
-                print(f"{obs} PPO {trained:>7} steps: episode reward {c['ep_rew_mean']:.1f}, length {c['ep_len_mean']:.0f}; "
-                      f"day check: mean |offset| {check['mean_abs_offset_m']:.2f} m, left road {check['left_road']}")
-            if not check["left_road"] and check["mean_abs_offset_m"] < KEEPS_LANE_M:
-                break
+                print(f"{obs} PPO {c['timesteps']:>7} steps: episode reward {c['ep_rew_mean']:.1f}, length "
+                      f"{c['ep_len_mean']:.0f}; {scenario} check: mean |offset| {c['check_mean_abs_offset_m']:.2f} m, "
+                      f"left road {c['check_left_road']}")
     finally:
         env.close()
     save_agent(model, out, obs)
     if curve_dir is not None:
         write_curve(curve, curve_dir, out.stem)
-    return {"out": str(out), "timesteps": trained, "keeps_lane": not check.get("left_road", True)
-            and check.get("mean_abs_offset_m", 9) < KEEPS_LANE_M, "curve": curve}
+    resume_path.unlink(missing_ok=True)
+    resume_path.with_suffix(".json").unlink(missing_ok=True)
+    return {"out": str(out), "timesteps": model.num_timesteps, "keeps_lane": keeps_lane(curve[-1]), "curve": curve}
 
 
 def write_curve(curve: list[dict], out_dir: Path, name: str) -> None:

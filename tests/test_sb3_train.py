@@ -1,0 +1,71 @@
+"""PPO baseline training resumes after an interrupt: the resumed run ends with the weights and
+the curve of a run that was never interrupted, and a corrupt resume file is refused in one line."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gefu_sim.errors import CheckpointError
+from gefu_sim.models.checkpoint import load_tensors, resume_state_path
+from gefu_sim.policies import sb3_train
+
+# 2 chunks of one 128-step rollout each, 1 env, a 1 s check: the smallest run with a chunk boundary
+SMALL = dict(max_timesteps=256, chunk=128, n_envs=1, check_s=1.0, progress=False)
+
+
+def _train(out, **kwargs):
+    return sb3_train.train_baseline("state", out, **{**SMALL, **kwargs})
+
+
+@pytest.mark.slow
+def test_an_interrupted_baseline_training_resumes_to_the_uninterrupted_weights(tmp_path, monkeypatch):
+    monkeypatch.setattr(sb3_train, "KEEPS_LANE_M", -1.0)  # a check no agent passes: each run spends its budget
+    whole = _train(tmp_path / "whole.safetensors")
+    assert [c["timesteps"] for c in whole["curve"]] == [128, 256]
+
+    out = tmp_path / "cut.safetensors"
+    real_check, calls = sb3_train.lane_keeping_check, []
+
+    def check_then_interrupt(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:  # chunk 2 trained, its check never finishes: the resume file holds chunk 1
+            raise KeyboardInterrupt
+        return real_check(*args, **kwargs)
+
+    monkeypatch.setattr(sb3_train, "lane_keeping_check", check_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        _train(out)
+    assert not out.exists() and resume_state_path(out).exists()
+    monkeypatch.setattr(sb3_train, "lane_keeping_check", real_check)
+    resumed = _train(out)
+
+    assert resumed["curve"] == whole["curve"] and resumed["timesteps"] == 256
+    a, b = load_tensors(tmp_path / "whole.safetensors"), load_tensors(out)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert not resume_state_path(out).exists()  # a finished training leaves only the agent
+
+
+def test_a_corrupt_resume_file_is_refused_before_any_env_starts(tmp_path, monkeypatch):
+    from stable_baselines3.common import vec_env
+
+    def no_env(*args, **kw):
+        raise AssertionError("an env was built before the resume file was read")
+
+    monkeypatch.setattr(vec_env, "SubprocVecEnv", no_env)
+    monkeypatch.setattr(vec_env, "DummyVecEnv", no_env)
+    out = tmp_path / "ppo.safetensors"
+    resume_state_path(out).write_bytes(b"not a safetensors file")
+    with pytest.raises(CheckpointError, match="delete it or pass --no-resume"):
+        _train(out)
+    assert not out.exists()
+
+
+def test_the_cli_names_the_corrupt_resume_file_and_the_fix(tmp_path):
+    from cli_inprocess import run_main
+
+    out = tmp_path / "ppo.safetensors"
+    resume_state_path(out).write_bytes(b"not a safetensors file")
+    r = run_main("baseline", "train", "--obs", "state", "--out", str(out))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "ppo.resume.safetensors" in r.stderr and "--no-resume" in r.stderr and len(r.stderr.strip().splitlines()) == 1
