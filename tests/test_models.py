@@ -147,7 +147,9 @@ def torchrun(script: Path, *args: str, timeout_s: float = 180) -> str:
     """Run `script` on 2 gloo processes; a hang fails the test (after stopping every rank) instead of
     blocking it. Returns stdout and stderr together."""
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script), *args]
-    proc = subprocess.Popen(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.PIPE,
+    # TMPDIR: torchrun's agent leaves a torchelastic_* folder in the temp dir; this keeps it in the test's
+    proc = subprocess.Popen(cmd, env={**os.environ, "OMP_NUM_THREADS": "1", "TMPDIR": str(script.parent)},
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
         out, _ = proc.communicate(timeout=timeout_s)

@@ -54,10 +54,18 @@ def _observations(space: spaces.Box, n: int = 100) -> np.ndarray:
     return (3.0 * rng.normal(size=(n, *space.shape))).astype(np.float32)  # beyond ±1 so clipping shows
 
 
+def _no_log_folder(model):
+    """SB3's default logger makes a /tmp/SB3-<time> folder per learn(); these tests need no log."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def _train(policy: str, space: spaces.Box, timesteps: int = 128, **kwargs):
     from stable_baselines3 import PPO
 
-    model = PPO(policy, TinyEnv(space), **{**TINY_PPO, **kwargs})
+    model = _no_log_folder(PPO(policy, TinyEnv(space), **{**TINY_PPO, **kwargs}))
     model.learn(total_timesteps=timesteps)
     return model
 
@@ -110,7 +118,7 @@ def test_observation_normalisation_travels_with_the_agent(tmp_path):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     venv = VecNormalize(DummyVecEnv([lambda: TinyEnv(STATE_SPACE)]), norm_reward=False, clip_obs=2.0)
-    model = PPO("MlpPolicy", venv, **TINY_PPO)
+    model = _no_log_folder(PPO("MlpPolicy", venv, **TINY_PPO))
     model.learn(total_timesteps=128)
     agent = load_agent(save_agent(model, tmp_path / "norm.safetensors", "state"))
     x = _observations(STATE_SPACE)

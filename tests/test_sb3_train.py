@@ -1,7 +1,10 @@
 """PPO baseline training resumes after an interrupt: the resumed run ends with the weights and
-the curve of a run that was never interrupted, and a corrupt resume file is refused in one line."""
+the curve of a run that was never interrupted, a corrupt resume file is refused in one line, and
+training leaves no log folders behind."""
 
 from __future__ import annotations
+
+import tempfile
 
 import pytest
 import torch
@@ -21,6 +24,8 @@ def _train(out, **kwargs):
 @pytest.mark.slow
 def test_an_interrupted_baseline_training_resumes_to_the_uninterrupted_weights(tmp_path, monkeypatch):
     monkeypatch.setattr(sb3_train, "KEEPS_LANE_M", -1.0)  # a check no agent passes: each run spends its budget
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where SB3's default logger would write
+    (tmp_path / "tmp").mkdir()
     whole = _train(tmp_path / "whole.safetensors")
     assert [c["timesteps"] for c in whole["curve"]] == [128, 256]
 
@@ -44,6 +49,7 @@ def test_an_interrupted_baseline_training_resumes_to_the_uninterrupted_weights(t
     a, b = load_tensors(tmp_path / "whole.safetensors"), load_tensors(out)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert not resume_state_path(out).exists()  # a finished training leaves only the agent
+    assert list((tmp_path / "tmp").iterdir()) == []  # and no SB3-<time> log folders
 
 
 def test_a_corrupt_resume_file_is_refused_before_any_env_starts(tmp_path, monkeypatch):

@@ -147,7 +147,10 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     resume_path = resume_state_path(out)
     config = _resume_config(obs, scenario, seed, chunk, n_envs, check_s)
     state = _read_resume(resume_path, config) if resume else None  # a corrupt one is refused before any env starts
+    if resume and state is None and resume_path.exists() and progress:
+        print(f"{resume_path.name} was written with other settings: starting over (it is overwritten)")
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if max_timesteps is None:
@@ -159,6 +162,9 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     policy = "MlpPolicy" if obs == "state" else "CnnPolicy"
     kwargs = {"net_arch": dict(pi=[256, 256], vf=[256, 256])} if obs == "state" else {}
     model = PPO(policy, env, policy_kwargs=kwargs, seed=seed, device="cpu", **PPO_SETTINGS)
+    # SB3's default logger makes an empty /tmp/SB3-<time> folder on every learn() call, i.e. every
+    # chunk of every run; the curve is written here, so a logger with no outputs is all it needs.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     curve: list[dict] = []
     try:
         if state is not None:
