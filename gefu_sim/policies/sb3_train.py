@@ -25,6 +25,7 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_open, atomic_path
 from gefu_sim.config import ConfigError
@@ -82,6 +83,17 @@ def lane_keeping_check(model, obs: str, scenario: str = "day", seeds=(123, 456),
 def keeps_lane(point: dict) -> bool:
     """Whether a curve point's check passed: the stopping rule."""
     return not point["check_left_road"] and point["check_mean_abs_offset_m"] < KEEPS_LANE_M
+
+
+def _step_bar_callback(bar: tqdm):
+    """An SB3 callback that advances `bar` by the env steps of every vectorised step."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StepBar(BaseCallback):
+        def _on_step(self) -> bool:
+            bar.update(self.training_env.num_envs)
+            return True
+    return StepBar()
 
 
 def _resume_config(obs: str, scenario: str, seed: int, chunk: int, n_envs: int, check_s: float) -> dict:
@@ -166,15 +178,19 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     # chunk of every run; the curve is written here, so a logger with no outputs is all it needs.
     model.set_logger(Logger(folder=None, output_formats=[]))
     curve: list[dict] = []
+    # the budget is the bar's end; a run that passes its check earlier ends the bar there
+    bar = tqdm(total=max_timesteps, desc=f"PPO {obs}", unit="step", disable=not progress)
     try:
         if state is not None:
             curve = _restore(model, resume_path, state)
+            bar.update(model.num_timesteps)
             if progress:
-                print(f"resuming {obs} PPO at {model.num_timesteps} steps (chunk {len(curve) + 1})")
+                bar.write(f"resuming {obs} PPO at {model.num_timesteps} steps (chunk {len(curve) + 1})")
         while not (curve and (keeps_lane(curve[-1]) or model.num_timesteps >= max_timesteps)):
             model.set_random_seed(seed + CHUNK_SEED_STRIDE * len(curve))
             model._last_obs = None  # SB3's learn() resets the envs, with the seeds just set
-            model.learn(total_timesteps=chunk, reset_num_timesteps=False, progress_bar=False)
+            model.learn(total_timesteps=chunk, reset_num_timesteps=False, progress_bar=False,
+                        callback=_step_bar_callback(bar))
             rewards = [ep["r"] for ep in model.ep_info_buffer]
             lengths = [ep["l"] for ep in model.ep_info_buffer]
             check = lane_keeping_check(model, obs, scenario, episode_s=check_s)
@@ -185,10 +201,11 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
             _save_resume(resume_path, model, config, curve)
             if progress:
                 c = curve[-1]
-                print(f"{obs} PPO {c['timesteps']:>7} steps: episode reward {c['ep_rew_mean']:.1f}, length "
-                      f"{c['ep_len_mean']:.0f}; {scenario} check: mean |offset| {c['check_mean_abs_offset_m']:.2f} m, "
-                      f"left road {c['check_left_road']}")
+                bar.write(f"{obs} PPO {c['timesteps']:>7} steps: episode reward {c['ep_rew_mean']:.1f}, length "
+                          f"{c['ep_len_mean']:.0f}; {scenario} check: mean |offset| {c['check_mean_abs_offset_m']:.2f} m, "
+                          f"left road {c['check_left_road']}")
     finally:
+        bar.close()
         env.close()
     save_agent(model, out, obs)
     if curve_dir is not None:
