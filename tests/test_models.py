@@ -178,8 +178,15 @@ spec = PolicySpec(name="pilot", type="gefu", description="t", model="pilotnet", 
 profile = get_profile("quick", **{ {**TINY, "input_size": 64}!r})
 train_policy(spec, {str(tiny_cache)!r}, profile, Path(sys.argv[1]), progress=False, resume=False)
 """)
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, str(script), str(tmp_path / "one.safetensors")], check=True, env=env, timeout=300)
+    # the one-process run here, on one thread like each rank (a child process would spend ~6 s importing)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train_policy(PolicySpec(name="pilot", type="gefu", description="t", model="pilotnet", strategy="aps"), tiny_cache,
+                     get_profile("quick", **{**TINY, "input_size": 64}), tmp_path / "one.safetensors", progress=False,
+                     resume=False)
+    finally:
+        torch.set_num_threads(threads)
     torchrun(script, str(tmp_path / "two.safetensors"))
     one, two = load_tensors(tmp_path / "one.safetensors"), load_tensors(tmp_path / "two.safetensors")
     for k in one:
