@@ -113,11 +113,10 @@ def test_checkpoint_loads_without_pickle_and_round_trips_exactly(tmp_path, monke
 def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch):
     profile = get_profile("quick", **TINY)
     a = train_policy(spec(), tiny_cache, profile, tmp_path / "a.safetensors", progress=False)
-    train_policy(spec(), tiny_cache, profile, tmp_path / "b.safetensors", progress=False)
-    wa, wb = load_tensors(tmp_path / "a.safetensors"), load_tensors(tmp_path / "b.safetensors")
-    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    wa = load_tensors(tmp_path / "a.safetensors")
     assert (tmp_path / "a.log.csv").read_text().count("\n") == a["epochs"] + 1
-    # interrupt during epoch 2, then resume: the result equals the uninterrupted run
+    # A second run, interrupted during epoch 2 and resumed, ends bit for bit where the first did:
+    # that is the determinism (epoch 1 was trained afresh) and the resume in one check.
     import gefu_sim.models.train as train_mod
 
     real_evaluate, calls = train_mod._evaluate, []
@@ -138,7 +137,7 @@ def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch
     monkeypatch.setattr(train_mod, "_evaluate", real_evaluate)
     train_policy(spec(), tiny_cache, profile, tmp_path / "c.safetensors", progress=False)
     wc = load_tensors(tmp_path / "c.safetensors")
-    assert all(torch.allclose(wa[k].float(), wc[k].float(), atol=1e-6) for k in wa)
+    assert wa.keys() == wc.keys() and all(torch.equal(wa[k], wc[k]) for k in wa)
     assert not (tmp_path / "c.resume.safetensors").exists()
     assert unfinished_training(tmp_path / "c.safetensors") is None
 
