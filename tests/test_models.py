@@ -147,9 +147,8 @@ def torchrun(script: Path, *args: str, timeout_s: float = 180) -> str:
     blocking it. Returns stdout and stderr together."""
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script), *args]
     # TMPDIR: torchrun's agent leaves a torchelastic_* folder in the temp dir; this keeps it in the test's
-    proc = subprocess.Popen(cmd, env={**os.environ, "OMP_NUM_THREADS": "1", "TMPDIR": str(script.parent)},
-                            stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "TMPDIR": str(script.parent)}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         out, _ = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:

@@ -67,6 +67,22 @@ def test_a_corrupt_resume_file_is_refused_before_any_env_starts(tmp_path, monkey
     assert not out.exists()
 
 
+def test_no_resume_starts_over_past_a_corrupt_resume_file(tmp_path, monkeypatch):
+    from stable_baselines3.common import vec_env
+
+    class Reached(Exception):
+        pass
+
+    def reached(*args, **kw):
+        raise Reached
+
+    monkeypatch.setattr(vec_env, "DummyVecEnv", reached)
+    out = tmp_path / "ppo.safetensors"
+    resume_state_path(out).write_bytes(b"not a safetensors file")
+    with pytest.raises(Reached):  # past the resume file, building the envs of a fresh run
+        _train(out, resume=False)
+
+
 def test_the_cli_names_the_corrupt_resume_file_and_the_fix(tmp_path):
     from cli_inprocess import run_main
 
