@@ -134,8 +134,15 @@ def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch
     # the best epoch so far is on disk, but it is not the training's result
     assert (tmp_path / "c.safetensors").exists()
     assert "stopped after epoch 1" in unfinished_training(tmp_path / "c.safetensors")
-    monkeypatch.setattr(train_mod, "_evaluate", real_evaluate)
+    resumed_epochs = []
+
+    def counted(*args):
+        resumed_epochs.append(1)
+        return real_evaluate(*args)
+
+    monkeypatch.setattr(train_mod, "_evaluate", counted)
     train_policy(spec(), tiny_cache, profile, tmp_path / "c.safetensors", progress=False)
+    assert len(resumed_epochs) == a["epochs"] - 1  # it resumed at epoch 2, it did not start over
     wc = load_tensors(tmp_path / "c.safetensors")
     assert wa.keys() == wc.keys() and all(torch.equal(wa[k], wc[k]) for k in wa)
     assert not (tmp_path / "c.resume.safetensors").exists()

@@ -4,6 +4,7 @@ training leaves no log folders behind."""
 
 from __future__ import annotations
 
+import json
 import tempfile
 
 import pytest
@@ -42,14 +43,44 @@ def test_an_interrupted_baseline_training_resumes_to_the_uninterrupted_weights(t
     with pytest.raises(KeyboardInterrupt):
         _train(out)
     assert not out.exists() and resume_state_path(out).exists()
-    monkeypatch.setattr(sb3_train, "lane_keeping_check", real_check)
+    resumed_checks = []
+
+    def counted_check(*args, **kwargs):
+        resumed_checks.append(1)
+        return real_check(*args, **kwargs)
+
+    monkeypatch.setattr(sb3_train, "lane_keeping_check", counted_check)
     resumed = _train(out)
 
-    assert resumed["curve"] == whole["curve"] and resumed["timesteps"] == 256
+    assert len(resumed_checks) == 1  # only chunk 2 was trained again: the run resumed, it did not start over
+    # the curves as JSON: a chunk in which no episode ended has NaN means, and NaN != NaN
+    assert json.dumps(resumed["curve"]) == json.dumps(whole["curve"]) and resumed["timesteps"] == 256
     a, b = load_tensors(tmp_path / "whole.safetensors"), load_tensors(out)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert not resume_state_path(out).exists()  # a finished training leaves only the agent
     assert list((tmp_path / "tmp").iterdir()) == []  # and no SB3-<time> log folders
+
+
+def test_a_cnn_policys_shared_extractor_goes_through_the_resume_file(tmp_path):
+    """CnnPolicy holds one features extractor under three state_dict keys, which safetensors
+    refuses to write as such; the resume file keeps it once and restores all three."""
+    from stable_baselines3 import PPO
+
+    from gefu_sim.models.checkpoint import read_meta
+    from test_sb3_io import IMAGE_SPACE, TINY_PPO, TinyEnv, _no_log_folder
+
+    trained = _no_log_folder(PPO("CnnPolicy", TinyEnv(IMAGE_SPACE), **TINY_PPO))
+    trained.learn(total_timesteps=64)
+    path = tmp_path / "cnn.resume.safetensors"
+    sb3_train._save_resume(path, trained, {"what": "test"}, [{"timesteps": 64}])
+    fresh = _no_log_folder(PPO("CnnPolicy", TinyEnv(IMAGE_SPACE), **{**TINY_PPO, "seed": 1}))
+    assert sb3_train._restore(fresh, path, read_meta(path)) == [{"timesteps": 64}]
+    a, b = trained.policy.state_dict(), fresh.policy.state_dict()
+    assert any(k.startswith("pi_features_extractor.") for k in a)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    sa, sb = trained.policy.optimizer.state_dict()["state"], fresh.policy.optimizer.state_dict()["state"]
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"]) for i in sa)
+    assert fresh.num_timesteps == trained.num_timesteps == 64
 
 
 def test_a_corrupt_resume_file_is_refused_before_any_env_starts(tmp_path, monkeypatch):

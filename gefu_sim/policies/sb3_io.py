@@ -187,6 +187,21 @@ def _dedupe(state: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], di
     return kept, aliases
 
 
+def policy_tensors(policy) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """A policy's state_dict as `policy.<key>` tensors, each shared tensor kept once, and the
+    {alias: kept key} map that `policy_state` needs to rebuild it."""
+    return _dedupe({f"policy.{k}": v for k, v in policy.state_dict().items()})
+
+
+def policy_state(tensors: dict[str, torch.Tensor], aliases: dict[str, str]) -> dict[str, torch.Tensor]:
+    """The inverse of `policy_tensors`: the policy's state_dict, aliases filled in (every kept
+    key must be in `tensors`)."""
+    state = {k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")}
+    for alias, kept in aliases.items():
+        state[alias[len("policy."):]] = tensors[kept]
+    return state
+
+
 def save_agent(model, path: str | Path, obs_kind: str) -> Path:
     """Write a trained PPO agent (`model`, an SB3 PPO) to `path` (.safetensors) and the
     `.json` beside it, each atomically. `obs_kind` is the observation it sees: state|aps|dvs."""
@@ -202,7 +217,7 @@ def save_agent(model, path: str | Path, obs_kind: str) -> Path:
         raise ValueError(f"save_agent saves PPO agents, got {type(model).__name__}")
     policy = model.policy
     policy_class = _name_of(type(policy), _policy_classes(), "policy class")
-    tensors, aliases = _dedupe({f"policy.{k}": v for k, v in policy.state_dict().items()})
+    tensors, aliases = policy_tensors(policy)
     norm = None
     vec_normalize = model.get_vec_normalize_env()
     if vec_normalize is not None and vec_normalize.norm_obs:
@@ -269,11 +284,11 @@ def load_agent(path: str | Path, obs_kind: str | None = None) -> SB3Agent:
         tensors = load_tensors(path)
     except Exception as exc:  # safetensors raises its own error types for truncated or corrupt data
         raise CheckpointError(f"{path}: unreadable tensors ({exc}); {_train_hint(obs_kind)}") from None
-    state = {k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")}
-    for alias, kept in meta.get("tensor_aliases", {}).items():
+    aliases = meta.get("tensor_aliases", {})
+    for kept in aliases.values():
         if kept not in tensors:
             raise CheckpointError(f"{path}: tensor {kept!r} is missing; {_train_hint(obs_kind)}")
-        state[alias[len("policy."):]] = tensors[kept]
+    state = policy_state(tensors, aliases)
     try:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as exc:

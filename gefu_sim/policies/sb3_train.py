@@ -38,7 +38,7 @@ from gefu_sim.models.checkpoint import (
     resume_state_path,
     save_tensors,
 )
-from gefu_sim.policies.sb3_io import SUFFIX, save_agent
+from gefu_sim.policies.sb3_io import SUFFIX, policy_state, policy_tensors, save_agent
 from gefu_sim.policies.sb3_obs import SB3Observation
 
 PPO_SETTINGS = dict(n_steps=128, batch_size=64, n_epochs=10, learning_rate=5e-4, gamma=0.9, verbose=0)
@@ -96,12 +96,14 @@ def _step_bar_callback(bar: tqdm):
     return StepBar()
 
 
-def _resume_config(obs: str, scenario: str, seed: int, chunk: int, n_envs: int, check_s: float) -> dict:
+def _resume_config(obs: str, scenario: str, seed: int, chunk: int, n_envs: int, check_s: float, episode_s: float,
+                   policy: str, policy_kwargs: dict) -> dict:
     """What a resume file must have been written with to be continued (the step budget may change)."""
     import stable_baselines3
 
     return {"format": RESUME_FORMAT, "obs": obs, "scenario": scenario, "seed": seed, "chunk": chunk, "n_envs": n_envs,
-            "check_s": check_s, "ppo": PPO_SETTINGS, "stable_baselines3": stable_baselines3.__version__}
+            "check_s": check_s, "episode_s": episode_s, "policy": policy, "policy_kwargs": policy_kwargs,
+            "ppo": PPO_SETTINGS, "stable_baselines3": stable_baselines3.__version__}
 
 
 def _read_resume(path: Path, config: dict) -> dict | None:
@@ -118,16 +120,18 @@ def _read_resume(path: Path, config: dict) -> dict | None:
 
 def _save_resume(path: Path, model, config: dict, curve: list[dict]) -> None:
     opt_tensors, opt_meta = optimizer_tensors(model.policy.optimizer)
-    policy = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
+    # CnnPolicy's shared features extractor appears under three keys: safetensors keeps it once
+    policy, aliases = policy_tensors(model.policy)
     save_tensors(path, {**policy, **opt_tensors}, {
-        "config": config, "optimizer": opt_meta, "curve": curve, "num_timesteps": model.num_timesteps,
-        "episode_num": model._episode_num, "n_updates": model._n_updates, "ep_info": list(model.ep_info_buffer)})
+        "config": config, "optimizer": opt_meta, "tensor_aliases": aliases, "curve": curve,
+        "num_timesteps": model.num_timesteps, "episode_num": model._episode_num, "n_updates": model._n_updates,
+        "ep_info": list(model.ep_info_buffer)})
 
 
 def _restore(model, path: Path, meta: dict) -> list[dict]:
     """Load a resume file into a freshly built PPO; returns the curve so far."""
     tensors = load_tensors(path)
-    model.policy.load_state_dict({k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")})
+    model.policy.load_state_dict(policy_state(tensors, meta["tensor_aliases"]))
     restore_optimizer(model.policy.optimizer, tensors, meta["optimizer"])
     model.num_timesteps, model._episode_num, model._n_updates = meta["num_timesteps"], meta["episode_num"], meta["n_updates"]
     model.ep_info_buffer = deque(meta["ep_info"], maxlen=model._stats_window_size)
@@ -156,8 +160,11 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     if out.suffix != SUFFIX:
         raise ConfigError(f"{out}: an agent file must end in {SUFFIX} (SB3's .zip loads through pickle); "
                           f"change --out or the policy spec's checkpoint")
+    episode_s = 20.0
+    policy = "MlpPolicy" if obs == "state" else "CnnPolicy"
+    kwargs = {"net_arch": dict(pi=[256, 256], vf=[256, 256])} if obs == "state" else {}
     resume_path = resume_state_path(out)
-    config = _resume_config(obs, scenario, seed, chunk, n_envs, check_s)
+    config = _resume_config(obs, scenario, seed, chunk, n_envs, check_s, episode_s, policy, kwargs)
     state = _read_resume(resume_path, config) if resume else None  # a corrupt one is refused before any env starts
     if resume and state is None and resume_path.exists() and progress:
         print(f"{resume_path.name} was written with other settings: starting over (it is overwritten)")
@@ -167,12 +174,9 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
 
     if max_timesteps is None:
         max_timesteps = 200_000 if obs == "state" else 20_480
-    episode_s = 20.0
     # one env steps in this process: a worker process would only add its start (~4 s) and a pipe
     thunks = [_make(obs, scenario, seed + i, episode_s) for i in range(n_envs)]
     env = SubprocVecEnv(thunks) if n_envs > 1 else DummyVecEnv(thunks)
-    policy = "MlpPolicy" if obs == "state" else "CnnPolicy"
-    kwargs = {"net_arch": dict(pi=[256, 256], vf=[256, 256])} if obs == "state" else {}
     model = PPO(policy, env, policy_kwargs=kwargs, seed=seed, device="cpu", **PPO_SETTINGS)
     # SB3's default logger makes an empty /tmp/SB3-<time> folder on every learn() call, i.e. every
     # chunk of every run; the curve is written here, so a logger with no outputs is all it needs.
