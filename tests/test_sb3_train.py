@@ -12,7 +12,7 @@ import torch
 
 from gefu_sim.errors import CheckpointError
 from gefu_sim.models.checkpoint import load_tensors, resume_state_path
-from gefu_sim.policies import sb3_train
+from gefu_sim.policies import sb3_resume, sb3_train
 
 # 2 chunks of one 128-step rollout each, 1 env, a 1 s check: the smallest run with a chunk boundary
 SMALL = dict(max_timesteps=256, chunk=128, n_envs=1, check_s=1.0, progress=False)
@@ -72,9 +72,9 @@ def test_a_cnn_policys_shared_extractor_goes_through_the_resume_file(tmp_path):
     trained = _no_log_folder(PPO("CnnPolicy", TinyEnv(IMAGE_SPACE), **TINY_PPO))
     trained.learn(total_timesteps=64)
     path = tmp_path / "cnn.resume.safetensors"
-    sb3_train._save_resume(path, trained, {"what": "test"}, [{"timesteps": 64}])
+    sb3_resume.save_resume(path, trained, {"what": "test"}, [{"timesteps": 64}])
     fresh = _no_log_folder(PPO("CnnPolicy", TinyEnv(IMAGE_SPACE), **{**TINY_PPO, "seed": 1}))
-    assert sb3_train._restore(fresh, path, read_meta(path)) == [{"timesteps": 64}]
+    assert sb3_resume.restore(fresh, path, read_meta(path)) == [{"timesteps": 64}]
     a, b = trained.policy.state_dict(), fresh.policy.state_dict()
     assert any(k.startswith("pi_features_extractor.") for k in a)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

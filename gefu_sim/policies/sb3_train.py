@@ -11,8 +11,8 @@ step budget is spent; the training curve goes to CSV and PNG. Saved as safetenso
 metadata (sb3_io), never SB3's pickled zip.
 
 Resume: after each chunk the policy, its Adam state, the step count, the episode statistics and
-the curve go to `<out stem>.resume.safetensors` (removed when training ends); an interrupted
-run continues from its last finished chunk. Each chunk starts from reset envs and reseeded
+the curve go to `<out stem>.resume.safetensors` (sb3_resume; removed when training ends); an
+interrupted run continues from its last finished chunk. Each chunk starts from reset envs and reseeded
 generators (seed + 1000 × chunk index), which is what makes a resumed run equal, weight for
 weight, to one that was never interrupted: nothing lives across a chunk boundary but what the
 resume file holds.
@@ -21,7 +21,6 @@ resume file holds.
 from __future__ import annotations
 
 import csv
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -29,22 +28,14 @@ from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_open, atomic_path
 from gefu_sim.config import ConfigError
-from gefu_sim.errors import CheckpointError
-from gefu_sim.models.checkpoint import (
-    load_tensors,
-    optimizer_tensors,
-    read_meta,
-    restore_optimizer,
-    resume_state_path,
-    save_tensors,
-)
-from gefu_sim.policies.sb3_io import SUFFIX, policy_state, policy_tensors, save_agent
+from gefu_sim.models.checkpoint import resume_state_path
+from gefu_sim.policies import sb3_resume
+from gefu_sim.policies.sb3_io import SUFFIX, save_agent
 from gefu_sim.policies.sb3_obs import SB3Observation
 
 PPO_SETTINGS = dict(n_steps=128, batch_size=64, n_epochs=10, learning_rate=5e-4, gamma=0.9, verbose=0)
 KEEPS_LANE_M = 0.5
 CHECK_EPISODE_S = 30.0  # each of the lane-keeping check's two episodes
-RESUME_FORMAT = "gefu-sim sb3 resume v1"
 CHUNK_SEED_STRIDE = 1000  # chunk k's envs reset with seed + 1000 k + env index: no two chunks share a road
 
 
@@ -96,49 +87,6 @@ def _step_bar_callback(bar: tqdm):
     return StepBar()
 
 
-def _resume_config(obs: str, scenario: str, seed: int, chunk: int, n_envs: int, check_s: float, episode_s: float,
-                   policy: str, policy_kwargs: dict) -> dict:
-    """What a resume file must have been written with to be continued (the step budget may change)."""
-    import stable_baselines3
-
-    return {"format": RESUME_FORMAT, "obs": obs, "scenario": scenario, "seed": seed, "chunk": chunk, "n_envs": n_envs,
-            "check_s": check_s, "episode_s": episode_s, "policy": policy, "policy_kwargs": policy_kwargs,
-            "ppo": PPO_SETTINGS, "stable_baselines3": stable_baselines3.__version__}
-
-
-def _read_resume(path: Path, config: dict) -> dict | None:
-    """The resume file's metadata if it continues this run; None when there is none or it was
-    written with other settings (then training starts over and overwrites it)."""
-    if not path.exists():
-        return None
-    try:
-        meta = read_meta(path)
-    except CheckpointError as exc:
-        raise CheckpointError(f"{exc}; delete it or pass --no-resume to start over") from None
-    return meta if meta.get("config") == config else None
-
-
-def _save_resume(path: Path, model, config: dict, curve: list[dict]) -> None:
-    opt_tensors, opt_meta = optimizer_tensors(model.policy.optimizer)
-    # CnnPolicy's shared features extractor appears under three keys: safetensors keeps it once
-    policy, aliases = policy_tensors(model.policy)
-    save_tensors(path, {**policy, **opt_tensors}, {
-        "config": config, "optimizer": opt_meta, "tensor_aliases": aliases, "curve": curve,
-        "num_timesteps": model.num_timesteps, "episode_num": model._episode_num, "n_updates": model._n_updates,
-        "ep_info": list(model.ep_info_buffer)})
-
-
-def _restore(model, path: Path, meta: dict) -> list[dict]:
-    """Load a resume file into a freshly built PPO; returns the curve so far."""
-    tensors = load_tensors(path)
-    model.policy.load_state_dict(policy_state(tensors, meta["tensor_aliases"]))
-    restore_optimizer(model.policy.optimizer, tensors, meta["optimizer"])
-    model.num_timesteps, model._episode_num, model._n_updates = meta["num_timesteps"], meta["episode_num"], meta["n_updates"]
-    model.ep_info_buffer = deque(meta["ep_info"], maxlen=model._stats_window_size)
-    model.ep_success_buffer = deque(maxlen=model._stats_window_size)
-    return meta["curve"]
-
-
 def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: int | None = None, chunk: int = 10_240,
                    n_envs: int = 2, seed: int = 0, curve_dir: Path | None = None, progress: bool = True,
                    resume: bool = True, check_s: float = CHECK_EPISODE_S) -> dict:
@@ -164,8 +112,10 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     policy = "MlpPolicy" if obs == "state" else "CnnPolicy"
     kwargs = {"net_arch": dict(pi=[256, 256], vf=[256, 256])} if obs == "state" else {}
     resume_path = resume_state_path(out)
-    config = _resume_config(obs, scenario, seed, chunk, n_envs, check_s, episode_s, policy, kwargs)
-    state = _read_resume(resume_path, config) if resume else None  # a corrupt one is refused before any env starts
+    config = sb3_resume.resume_config({"obs": obs, "scenario": scenario, "seed": seed, "chunk": chunk, "n_envs": n_envs,
+                                       "check_s": check_s, "episode_s": episode_s, "policy": policy,
+                                       "policy_kwargs": kwargs, "ppo": PPO_SETTINGS})
+    state = sb3_resume.read_resume(resume_path, config) if resume else None  # a corrupt one: refused before any env
     if resume and state is None and resume_path.exists() and progress:
         print(f"{resume_path.name} was written with other settings: starting over (it is overwritten)")
     from stable_baselines3 import PPO
@@ -186,7 +136,7 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     bar = tqdm(total=max_timesteps, desc=f"PPO {obs}", unit="step", disable=not progress)
     try:
         if state is not None:
-            curve = _restore(model, resume_path, state)
+            curve = sb3_resume.restore(model, resume_path, state)
             bar.update(model.num_timesteps)
             if progress:
                 bar.write(f"resuming {obs} PPO at {model.num_timesteps} steps (chunk {len(curve) + 1})")
@@ -202,7 +152,7 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
                           "ep_rew_mean": float(np.mean(rewards)) if rewards else float("nan"),
                           "ep_len_mean": float(np.mean(lengths)) if lengths else float("nan"),
                           "check_mean_abs_offset_m": check["mean_abs_offset_m"], "check_left_road": check["left_road"]})
-            _save_resume(resume_path, model, config, curve)
+            sb3_resume.save_resume(resume_path, model, config, curve)
             if progress:
                 c = curve[-1]
                 bar.write(f"{obs} PPO {c['timesteps']:>7} steps: episode reward {c['ep_rew_mean']:.1f}, length "
