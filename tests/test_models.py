@@ -149,6 +149,15 @@ def test_training_is_deterministic_and_resumes(tiny_cache, tmp_path, monkeypatch
     assert unfinished_training(tmp_path / "c.safetensors") is None
 
 
+def test_a_corrupt_resume_file_is_refused_with_the_fix(tiny_cache, tmp_path):
+    from gefu_sim.models.checkpoint import resume_state_path
+
+    resume_state_path(tmp_path / "m.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(CheckpointError, match="m.resume.safetensors.*delete it or pass --no-resume"):
+        train_policy(spec(), tiny_cache, get_profile("quick", **TINY), tmp_path / "m.safetensors", progress=False)
+    assert not (tmp_path / "m.safetensors").exists()
+
+
 def torchrun(script: Path, *args: str, timeout_s: float = 180) -> str:
     """Run `script` on 2 gloo processes; a hang fails the test (after stopping every rank) instead of
     blocking it. Returns stdout and stderr together."""

@@ -62,6 +62,23 @@ def resume_state_path(checkpoint: str | Path) -> Path:
     return checkpoint.with_name(checkpoint.stem + ".resume.safetensors")
 
 
+def read_resume_meta(state: Path) -> dict | None:
+    """The metadata of a resume state file (`resume_state_path`), None when there is none; an
+    unreadable one is a CheckpointError that names the fix."""
+    if not state.exists():
+        return None
+    try:
+        return read_meta(state)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{exc}; delete it or pass --no-resume to start over") from None
+
+
+def remove_resume_state(state: Path) -> None:
+    """Remove a resume state file and its .json, once its training has finished."""
+    state.unlink(missing_ok=True)
+    state.with_suffix(".json").unlink(missing_ok=True)
+
+
 def unfinished_training(checkpoint: str | Path) -> str | None:
     """Why `checkpoint` is not a finished training's result, or None.
 

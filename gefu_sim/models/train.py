@@ -44,7 +44,8 @@ from gefu_sim.models.backbones import input_size_for, learning_rate
 from gefu_sim.models.checkpoint import (
     load_tensors,
     optimizer_tensors,
-    read_meta,
+    read_resume_meta,
+    remove_resume_state,
     restore_optimizer,
     resume_state_path,
     save_checkpoint,
@@ -234,8 +235,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         if lr != profile.lr:
             config["lr"] = lr
         start_epoch, best, bad_epochs = 0, math.inf, 0
-        if resume and resume_path.exists():
-            rmeta = read_meta(resume_path)
+        rmeta = read_resume_meta(resume_path) if resume else None
+        if rmeta is not None:
             if rmeta.get("config") == config:
                 tensors = load_tensors(resume_path)
                 model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
@@ -326,8 +327,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
             if bad_epochs >= profile.patience:
                 break
         if ddp.rank == 0:
-            resume_path.unlink(missing_ok=True)
-            resume_path.with_suffix(".json").unlink(missing_ok=True)
+            remove_resume_state(resume_path)
         return {"checkpoint": str(checkpoint), "epochs": epoch + 1, "best_val_loss": best, "log": str(log_path),
                 "seconds": time.perf_counter() - t_start, "train_samples": len(train_idx), "val_samples": len(val_idx),
                 "bf16": bf16, "world_size": ddp.world}

@@ -15,8 +15,7 @@ from __future__ import annotations
 from collections import deque
 from pathlib import Path
 
-from gefu_sim.errors import CheckpointError
-from gefu_sim.models.checkpoint import load_tensors, optimizer_tensors, read_meta, restore_optimizer, save_tensors
+from gefu_sim.models.checkpoint import load_tensors, optimizer_tensors, read_resume_meta, restore_optimizer, save_tensors
 from gefu_sim.policies.sb3_io import policy_state, policy_tensors
 
 FORMAT = "gefu-sim sb3 resume v1"
@@ -33,13 +32,8 @@ def resume_config(settings: dict) -> dict:
 def read_resume(path: Path, config: dict) -> dict | None:
     """The resume file's metadata if it continues this run; None when there is none or it was
     written with other settings (then training starts over and overwrites it)."""
-    if not path.exists():
-        return None
-    try:
-        meta = read_meta(path)
-    except CheckpointError as exc:
-        raise CheckpointError(f"{exc}; delete it or pass --no-resume to start over") from None
-    return meta if meta.get("config") == config else None
+    meta = read_resume_meta(path)
+    return meta if meta is not None and meta.get("config") == config else None
 
 
 def save_resume(path: Path, model, config: dict, curve: list[dict]) -> None:

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_open, atomic_path
 from gefu_sim.config import ConfigError
-from gefu_sim.models.checkpoint import resume_state_path
+from gefu_sim.models.checkpoint import remove_resume_state, resume_state_path
 from gefu_sim.policies import sb3_resume
 from gefu_sim.policies.sb3_io import SUFFIX, save_agent
 from gefu_sim.policies.sb3_obs import SB3Observation
@@ -164,8 +164,7 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     save_agent(model, out, obs)
     if curve_dir is not None:
         write_curve(curve, curve_dir, out.stem)
-    resume_path.unlink(missing_ok=True)
-    resume_path.with_suffix(".json").unlink(missing_ok=True)
+    remove_resume_state(resume_path)
     return {"out": str(out), "timesteps": model.num_timesteps, "keeps_lane": keeps_lane(curve[-1]), "curve": curve}
 
 
