@@ -181,6 +181,8 @@ def torchrun(script: Path, *args: str, timeout_s: float = 180) -> str:
 
 @pytest.mark.slow
 def test_ddp_two_processes_match_one_on_the_same_global_batch(tiny_cache, tmp_path):
+    pilot = dict(name="pilot", type="gefu", description="t", model="pilotnet", strategy="aps")
+    tiny64 = {**TINY, "input_size": 64}  # the same spec and profile in both runs
     script = tmp_path / "ddp_train.py"
     script.write_text(f"""
 import sys
@@ -188,17 +190,16 @@ from pathlib import Path
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.models.train import train_policy
 from gefu_sim.policies.specs import PolicySpec
-spec = PolicySpec(name="pilot", type="gefu", description="t", model="pilotnet", strategy="aps")
-profile = get_profile("quick", **{ {**TINY, "input_size": 64}!r})
+spec = PolicySpec(**{pilot!r})
+profile = get_profile("quick", **{tiny64!r})
 train_policy(spec, {str(tiny_cache)!r}, profile, Path(sys.argv[1]), progress=False, resume=False)
 """)
     # the one-process run here, on one thread like each rank (a child process would spend ~6 s importing)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        train_policy(PolicySpec(name="pilot", type="gefu", description="t", model="pilotnet", strategy="aps"), tiny_cache,
-                     get_profile("quick", **{**TINY, "input_size": 64}), tmp_path / "one.safetensors", progress=False,
-                     resume=False)
+        train_policy(PolicySpec(**pilot), tiny_cache, get_profile("quick", **tiny64), tmp_path / "one.safetensors",
+                     progress=False, resume=False)
     finally:
         torch.set_num_threads(threads)
     torchrun(script, str(tmp_path / "two.safetensors"))
