@@ -18,7 +18,7 @@ from gefu_sim.config import load_json
 from gefu_sim.data.cache import Cache
 from gefu_sim.data.protocol import SLOW, TEST
 from gefu_sim.env.scenario import load_scenario
-from gefu_sim.evaluation.claims import POOLED, POOLED_PAIRS
+from gefu_sim.evaluation.claims import HOLDS, POOLED, POOLED_PAIRS
 from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
 from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
 from gefu_sim.evaluation.open_loop import write_table_ii
@@ -113,12 +113,14 @@ def _summary(study: StudyConfig, ol, results, cache: Cache, rho_off: float, n_pa
             f"{float(ol[(best_ol, 'all')]['eva']):.2f}); on DDD17 the paper's best is {PAPER_BEST}. Closed loop, "
             f"{best_cl.upper()} drives best (highest autonomy, ties broken by the smaller offset: autonomy "
             f"{_cl_mean(study, results, best_cl, 'autonomy_pct'):.0f} %, mean "
-            f"|offset| {_cl_mean(study, results, best_cl, 'mean_abs_offset_m'):.2f} m averaged over the conditions; "
+            f"|offset| {_cl_mean(study, results, best_cl, 'mean_abs_offset_m'):.2f} m averaged over the conditions, training "
+            "seed 0; whether a gap is real is for the paired claims below; "
             + "; ".join(r for r in refs if r) + "). "
             f"Across {n_pairs} (model, condition) pairs the rank correlation between open-loop RMSE and closed-loop "
             f"offset is ρ = {_rho(rho_off)}.", "",
             *headline_table(study, ol, results), "",
-            "Closed-loop columns are means over the conditions of the per-condition means; – : not an open-loop model.",
+            "Closed-loop columns are means over the conditions of the per-condition means of training seed 0's "
+            "checkpoints; – : not an open-loop model.",
             ""]
 
 
@@ -367,12 +369,8 @@ def _questions(study: StudyConfig, ol, results, claims: dict | None, rho_off, rh
                   f"{cl.seconds:g} s episodes (the road bends too little in that time to push a car that does not steer "
                   "out of its lane), so there autonomy cannot separate the models; the mean offset still can.", ""]
     r_cmb, r_dbl = float(ol[("cmb", "all")]["rmse_deg"]), float(ol[("dbl", "all")]["rmse_deg"])
-    a_cmb, a_dbl = _cl_mean(study, results, "cmb", "autonomy_pct"), _cl_mean(study, results, "dbl", "autonomy_pct")
-    o_cmb, o_dbl = _cl_mean(study, results, "cmb", "mean_abs_offset_m"), _cl_mean(study, results, "dbl", "mean_abs_offset_m")
     lines += [f"**Does the paper's CMB ≥ DBL hold?** Open loop: RMSE {r_cmb:.2f}° (CMB) vs {r_dbl:.2f}° (DBL) — "
-              f"{'holds' if r_cmb <= r_dbl else 'does not hold'} here. Closed loop, averaged over the conditions: autonomy "
-              f"{a_cmb:.1f} % vs {a_dbl:.1f} %, mean abs offset {o_cmb:.2f} vs {o_dbl:.2f} m — "
-              f"{'holds' if (a_cmb, -o_cmb) >= (a_dbl, -o_dbl) else 'does not hold'}.", "",
+              f"{'holds' if r_cmb <= r_dbl else 'does not hold'} here. {_cmb_vs_dbl_closed_loop(index)}", "",
               f"**Does open-loop RMSE predict closed-loop driving?** Over {n_pairs} (model, condition) pairs, Spearman ρ "
               f"between open-loop RMSE and closed-loop mean abs offset is {_rho(rho_off)}, and between open-loop RMSE and "
               f"autonomy {_rho(rho_aut)} (a perfect predictor would give +1 and −1). {_across_models(study, ol, results)} "
@@ -380,6 +378,15 @@ def _questions(study: StudyConfig, ol, results, claims: dict | None, rho_off, rh
               "evaluation of vision-based driving models\") found offline error only weakly predictive of driving "
               "quality across models and conditions.", ""]
     return lines
+
+
+def _cmb_vs_dbl_closed_loop(index: dict) -> str:
+    """The closed-loop half of the CMB ≥ DBL answer: claims.json's pooled verdicts (training
+    seed × episode pairs over all conditions), one per metric, so it cannot disagree with them."""
+    parts = [f"{metric_rule(m).label} CMB − DBL = {_cell(e)}, {e['n_pairs']} pairs, the claim {HOLDS[e['holds']]}"
+             for m in ("mean_abs_offset_m", "autonomy_pct") if (e := index.get(("cmb", "dbl", POOLED, m)))]
+    return ("Closed loop, paired over all conditions: " + "; ".join(parts) + "." if parts
+            else "Closed loop: not tested (no paired CMB and DBL episodes).")
 
 
 def _across_models(study: StudyConfig, ol, results) -> str:

@@ -113,6 +113,33 @@ def test_unpaired_rows_are_counted():
     assert (e["n_pairs"], e["n_unpaired_a"], e["n_unpaired_b"]) == ((len(EPISODE_SEEDS) - 1) * 3, 3, 0)
 
 
+def test_a_model_with_other_training_seeds_is_paired_per_road_not_truncated():
+    """Seeds {0, 1, 2} against a model trained on seed 0 alone: each side's seeds are averaged
+    per road, so seeds 1 and 2 count instead of being dropped as unpaired."""
+    rows = _rows()
+    rows["aps"] = [r for r in rows["aps"] if r["training_seed"] == 0]
+    spec = ClaimSpec("x", "cmb beats aps at night", "night", "mean_abs_offset_m", "cmb", "aps", ("better",))
+    e = build_claims(rows, [spec])["claims"][0]
+    assert (e["n_pairs"], e["n_unpaired_a"], e["n_unpaired_b"]) == (len(EPISODE_SEEDS), 0, 0)
+    night = [r for r in rows["cmb"] if r["scenario"] == "night"]
+    aps = {r["seed"]: r["mean_abs_offset_m"] for r in rows["aps"] if r["scenario"] == "night"}
+    per_road = [np.mean([r["mean_abs_offset_m"] for r in night if r["seed"] == s]) - aps[s] for s in EPISODE_SEEDS]
+    assert e["difference"] == pytest.approx(np.mean(per_road), abs=1e-12)
+
+
+def test_a_constant_difference_over_too_few_pairs_is_skipped_with_the_reason():
+    """Two roads on which the expert keeps 100 % and zero steering −220 %: a zero-width interval
+    from 2 pairs would call it certain; the claim is left undecided, saying why."""
+    rows = {"expert": [{"scenario": "day", "seed": s, "autonomy_pct": 100.0} for s in (100, 101)],
+            "straight": [{"scenario": "day", "seed": s, "autonomy_pct": -220.0} for s in (100, 101)]}
+    spec = ClaimSpec("e", "the expert beats zero steering by day", "day", "autonomy_pct", "expert", "straight", ("better",))
+    out = build_claims(rows, [spec])
+    assert out["claims"] == []
+    assert out["skipped"][0] == {"id": "e", "reason": "all 2 pairs differ by exactly +320.0 %: no spread for a "
+                                                      "t-interval, and the sign test needs 6 pairs for one"}
+    validate_claims(out)
+
+
 def _corrupt(claims: dict, **change) -> dict:
     bad = copy.deepcopy(claims)
     bad["claims"][0].update(change)

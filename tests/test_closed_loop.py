@@ -87,7 +87,9 @@ def test_metrics_rank_the_expert_above_zero_steering_on_every_paired_episode():
                                                                         s["mean_abs_offset_m"])
         assert e["expert_rmse_deg"] < 1e-3 and s["expert_rmse_deg"] > 20  # the expert's own, through float32 actions
     pairs = pair_rows(expert, straight, ("scenario", "seed"))
-    assert paired_differences(*pairs.values("autonomy_pct")).ci_low > 0  # decided from 2 pairs
+    d = paired_differences(*pairs.values("autonomy_pct"))
+    # zero steering needs the same interventions on both roads: a gap that large is still no interval from 2 pairs
+    assert d.n == 2 and d.mean > 100 and d.sd == 0 and math.isnan(d.ci_low)
 
 
 class _SensorAndStatePolicy(Policy):

@@ -52,7 +52,8 @@ def study(tmp_path):
                                       "mean_abs_offset_m": _interval((r + shift.get(sc, 0)) / 100),
                                       "in_lane_pct": _interval(100.0)}
                                  for sc in DEFAULT_SCENARIOS}} for p, r in RMSE.items()}
-    road = {(sc, 100 + e): 0.05 * ((k * 7 + e * 3) % 5) for k, sc in enumerate(DEFAULT_SCENARIOS) for e in range(2)}
+    # six episodes per condition: the fewest over which a constant difference is decided (the sign test)
+    road = {(sc, 100 + e): 0.05 * ((k * 7 + e * 3) % 5) for k, sc in enumerate(DEFAULT_SCENARIOS) for e in range(6)}
     for p, r in RMSE.items():  # per episode: a road difficulty every policy shares; DBL also wobbles ±0.3 m
         wobble = 0.3 if p == "dbl" else 0.0
         results[p]["per_episode"] = [{"scenario": sc, "seed": sd, "mean_abs_offset_m": r / 100 + v + wobble * (-1) ** sd,
@@ -98,15 +99,15 @@ def test_report_answers_follow_the_numbers(study):
     assert "CMB ≥ DBL hold?** Open loop: RMSE 10.00° (CMB) vs 20.00° (DBL) — holds" in text
     assert "Caveat: in fog even the zero-steering" in text  # only where it kept 100 %
     # Verdicts from claims.json: CMB's constant 0.20 m / 20-point lead over APS is certain from
-    # 2 pairs, DBL's ±0.3 m wobble around its 0.10 m lead is not.
-    assert ("| night | CMB vs APS | 2 | +20.0 [+20.0, +20.0] — better | -0.200 [-0.200, -0.200] — better | "
+    # 6 pairs (the sign test), DBL's ±0.3 m wobble around its 0.10 m lead is not.
+    assert ("| night | CMB vs APS | 6 | +20.0 [+20.0, +20.0] — better | -0.200 [-0.200, -0.200] — better | "
             "11.0 vs 31.0 — lower |") in text
-    assert "| night | DBL vs APS | 2 | +10.0 [+10.0, +10.0] — better | -0.100 [-3.912, +3.712] — inconclusive |" in text
+    assert "| night | DBL vs APS | 6 | +10.0 [+10.0, +10.0] — better | -0.100 [-0.445, +0.245] — inconclusive |" in text
     assert ("Over these 8 comparisons fusion keeps the car closer to the lane centre in 4, further from it in 0, as "
             "close within the margin in 0, and cannot be told apart in 4;") in text
-    # Pooled over conditions, paired by road: a constant shift is certain, DBL's wobble is not.
-    assert "| CMB − APS | 16 | -0.200 [-0.200, -0.200] — better | +20.0 [+20.0, +20.0] — better |" in text
-    assert "| CMB − DBL | 16 | -0.100 [-0.265, +0.065] — inconclusive |" in text
+    # Pooled over conditions, paired by road: a constant shift is certain, and 48 pairs decide DBL's wobble.
+    assert "| CMB − APS | 48 | -0.200 [-0.200, -0.200] — better | +20.0 [+20.0, +20.0] — better |" in text
+    assert "| CMB − DBL | 48 | -0.100 [-0.188, -0.012] — better |" in text
     assert "Across the 6 models alone" in text and "ρ = +1.00 with offset and -1.00 with autonomy" in text
     assert "| aps | -50.0 | 0.50 | -50.0 | 0.50 |" in text  # transfer table: racetrack, lane_keeping
     assert "On `racetrack` 1 of the 6 GEFU-style models keeps more autonomy than not steering at all (-200 %): APS." in text
@@ -118,6 +119,23 @@ def test_report_answers_follow_the_numbers(study):
     assert text.index("## Summary") < text.index("## Setup") < text.index("## Open loop") < text.index("## Reproduction")
     assert "| cmb | 11.0 | 12.0 |" in text  # per-condition open-loop table
     assert "CMB, DBL, DVS, APS" in text  # our open-loop ranking, best first
+
+
+def test_the_closed_loop_cmb_vs_dbl_answer_is_claims_json_not_seed_0_means(study):
+    """The closed-loop half of "CMB ≥ DBL?" is claims.json's pooled verdict over every paired
+    episode, whatever seed 0's per-condition means say (here they favour DBL)."""
+    from gefu_sim.report import _cell
+
+    cache, open_dir, results, clock, root = study
+    for iv in results["dbl"]["intervals"].values():
+        iv["autonomy_pct"] = _interval(100.0)
+    claims = _claims(results)
+    text = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick",
+                        clock.stages, "test machine", root, ["abc123"], claims=claims).read_text()
+    off, aut = ({e["id"]: e for e in claims["claims"]}[f"cmb-vs-dbl/all/{m}"] for m in ("mean_abs_offset_m", "autonomy_pct"))
+    assert "DBL drives best" in text  # seed 0's means, as the summary says
+    assert (f"Closed loop, paired over all conditions: mean |offset| CMB − DBL = {_cell(off)}, 48 pairs, the claim holds; "
+            f"autonomy CMB − DBL = {_cell(aut)}, 48 pairs, the claim holds.") in text
 
 
 def test_stage_clock_keeps_earlier_stages_and_resets_on_another_profile(tmp_path):

@@ -17,6 +17,7 @@ from gefu_sim.evaluation.verdicts import (
     paired_differences,
     probability_of_improvement,
     score_matrix,
+    sign_test_min_pairs,
     training_seed_spread,
     verdict,
 )
@@ -56,6 +57,27 @@ def test_identical_rows_are_equivalent():
     assert (v.label, v.min_detectable) == ("equivalent", None)
 
 
+def test_the_sign_test_needs_six_pairs_at_95_percent():
+    n = sign_test_min_pairs()
+    assert n == 6
+    assert stats.binomtest(n, n).pvalue <= 0.05 < stats.binomtest(n - 1, n - 1).pvalue
+
+
+def test_a_constant_difference_over_too_few_pairs_decides_nothing():
+    """Autonomy moves in whole interventions, so pairs often differ alike: 100 vs −220 % twice is
+    no evidence a t-interval of zero width could claim; six such pairs are (the sign test)."""
+    for n in (2, 5):
+        d = paired_differences(np.full(n, 100.0), np.full(n, -220.0))
+        assert d.mean == 320.0 and d.sd == 0.0 and all(math.isnan(x) for x in (d.ci_low, d.ci_high, d.boot_low, d.boot_high))
+        v = verdict(d, AUTONOMY.margin, AUTONOMY.higher_is_better)
+        assert (v.label, v.min_detectable) == ("inconclusive", math.inf)
+    six = paired_differences(np.full(6, 100.0), np.full(6, -220.0))
+    assert (six.ci_low, six.ci_high) == (320.0, 320.0)
+    assert verdict(six, AUTONOMY.margin, AUTONOMY.higher_is_better).label == "better"
+    ties = paired_differences(np.full(3, 100.0), np.full(3, 100.0))  # at the ceiling together, 3 times
+    assert verdict(ties, AUTONOMY.margin, AUTONOMY.higher_is_better).label == "inconclusive"
+
+
 def test_a_real_difference_inside_the_margin_is_equivalent():
     """The margin is read before zero: a 5 mm gain, however certain, does not make a policy better."""
     b = np.linspace(0.1, 0.3, 30)
@@ -72,6 +94,8 @@ def test_noisy_rows_are_inconclusive_and_the_detectable_difference_shrinks_with_
         b = np.full(n, 0.3)
         v = verdict(paired_differences(b + d_m, b), OFFSET.margin, OFFSET.higher_is_better)
         assert v.label == "inconclusive" and math.isfinite(v.min_detectable)
+        # from the sample sd of the differences (ddof 1; the population sd would be √(5/6) of it at n = 6)
+        assert v.min_detectable == pytest.approx(min_detectable_difference(np.std(d_m, ddof=1), n), rel=1e-9)
         mdds.append(v.min_detectable)
     assert mdds[0] > mdds[1] > mdds[2] > 0
     assert mdds[1] / mdds[2] == pytest.approx(2.0, rel=0.1)  # ~1/√n
@@ -94,7 +118,7 @@ def test_bootstrap_interval_is_deterministic_and_close_to_the_t_interval():
 
 
 def test_a_shift_equal_up_to_rounding_is_exact_and_every_interval_finite():
-    a = np.array([0.1, 0.2, 0.3, 0.7]) + 0.0
+    a = np.array([0.1, 0.2, 0.3, 0.7, 0.9, 1.3]) + 0.0
     d = paired_differences(a - 0.2, a)  # −0.2 in every pair, to within float rounding
     assert d.sd == 0.0 and d.ci_low == d.ci_high == d.boot_low == d.boot_high == d.mean == pytest.approx(-0.2)
     few = paired_differences([1.0, 1.0, 1.0, 2.0], [0.0, 0.0, 0.0, 0.0])  # three equal differences and one other

@@ -31,6 +31,7 @@ from gefu_sim.evaluation.verdicts import (
     paired_differences,
     probability_of_improvement,
     score_matrix,
+    sign_test_min_pairs,
     training_seed_spread,
     verdict,
 )
@@ -47,6 +48,10 @@ WHERE = {POOLED: "over all conditions",
          "day": "by day", "dusk": "at dusk", "night": "at night", "tunnel": "in the tunnel", "glare": "in glare",
          "fog": "in fog", "stop_and_go": "in stop-and-go traffic", "fast": "at high speed",
          "racetrack": "on the racetrack", "lane_keeping": "on the lane-keeping track"}
+
+
+# An entry's `holds` in words, after "the claim".
+HOLDS = {True: "holds", False: "does not hold", None: "is undecided"}
 
 
 def where(condition: str) -> str:
@@ -110,10 +115,14 @@ def _conditions(rows_by_policy: Mapping[str, list[Mapping]]) -> list[str]:
 
 def _compare(rows_a: list[Mapping], rows_b: list[Mapping], metric: str):
     """Pairing of two policies' rows in one condition: by (condition, episode seed, training seed)
-    when both carry training seeds (seed k of one model against seed k of the other — independent
-    trainings, so any matching is fair); otherwise each side's training seeds are averaged per
-    episode first, so a multi-seed model pairs with the expert's single run of that road."""
-    if all(TRAINING_SEED_FIELD in r for r in rows_a + rows_b):
+    when both sides carry the same training seeds (seed k of one model against seed k of the
+    other — independent trainings, so any matching is fair); otherwise each side's training seeds
+    are averaged per episode first, so a multi-seed model pairs with the expert's single run of
+    that road, or with a model trained on other seeds, without dropping any seed's episodes."""
+    def seeds(rows):
+        return {r[TRAINING_SEED_FIELD] for r in rows} if all(TRAINING_SEED_FIELD in r for r in rows) else None
+
+    if seeds(rows_a) is not None and seeds(rows_a) == seeds(rows_b):
         return pair_rows(rows_a, rows_b, (CONDITION_FIELD, EPISODE_SEED_FIELD, TRAINING_SEED_FIELD))
     return pair_rows(mean_over_training_seeds(rows_a, [metric]), mean_over_training_seeds(rows_b, [metric]),
                      (CONDITION_FIELD, EPISODE_SEED_FIELD))
@@ -133,6 +142,9 @@ def claim_entry(spec: ClaimSpec, rows_a: list[Mapping], rows_b: list[Mapping], *
     diff = paired_differences(*pairing.values(spec.metric), seed=seed)
     if diff.n < 2:
         return f"{diff.n} pair(s) with a finite {spec.metric} (need 2 for an interval)"
+    if not math.isfinite(diff.ci_low):
+        return (f"all {diff.n} pairs differ by exactly {diff.mean:+.{rule.decimals}f} {rule.unit}: no spread for a "
+                f"t-interval, and the sign test needs {sign_test_min_pairs()} pairs for one")
     v = verdict(diff, rule.margin, rule.higher_is_better)
     return {
         "id": spec.id, "claim": spec.claim, "condition": spec.condition, "metric": spec.metric,
@@ -320,6 +332,5 @@ def claim_sentence(entry: Mapping) -> str:
         power = (f"; only a difference of {_num(mdd, dec)} {unit} or more would be detected at 80 % power"
                  if mdd is not None else "")
         text = f"{place}, {a} and {b} cannot be told apart on {label}: {numbers}{power}"
-    status = {True: "holds", False: "does not hold", None: "is undecided"}[entry["holds"]]
-    return f"{text}. The claim “{entry['claim']}” {status}."
+    return f"{text}. The claim “{entry['claim']}” {HOLDS[entry['holds']]}."
 

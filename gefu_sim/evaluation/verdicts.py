@@ -18,6 +18,7 @@ whatever `random_state` says, which our randomness convention forbids. (Checked 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -79,7 +80,9 @@ def metric_rule(metric: str) -> MetricRule:
 @dataclass(frozen=True)
 class PairedDifference:
     """Mean of a − b over pairs (metric units) with its 95 % intervals. `ci_*` is scipy's paired
-    t-interval, `boot_*` the BCa bootstrap over the differences; both NaN when n < 2."""
+    t-interval, `boot_*` the BCa bootstrap over the differences; both NaN when n < 2. When every
+    pair differs alike (sd 0) both are the sign test's: that value from `sign_test_min_pairs`
+    pairs on, NaN below."""
 
     mean: float
     ci_low: float
@@ -106,15 +109,29 @@ def paired_differences(a, b, *, n_resamples: int = 9999, seed: int = 0) -> Paire
     if n < 2:
         return PairedDifference(mean, math.nan, math.nan, math.nan, math.nan, 1, math.nan)
     sd = float(d.std(ddof=1))
-    # Every pair differs alike (up to rounding of the inputs, e.g. 0.1 − 0.3 vs 0.2 − 0.4): no
-    # spread to resample, and BCa's acceleration would be 0/0.
+    # Every pair differs alike (up to rounding of the inputs, e.g. 0.1 − 0.3 vs 0.2 − 0.4; often so
+    # for autonomy, which moves in whole interventions): the t-interval would have zero width at
+    # any n, a certain verdict from 2 pairs. Distribution-free instead: the sign test's interval
+    # of the median difference is that one value once n pairs all on one side of any other value
+    # are unlikely enough, and undefined below (no spread to resample either).
     if sd <= 1e-12 * max(1.0, abs(mean)):
-        return PairedDifference(mean, mean, mean, mean, mean, n, 0.0)
+        bound = mean if n >= sign_test_min_pairs() else math.nan
+        return PairedDifference(mean, bound, bound, bound, bound, n, 0.0)
     ci = stats.ttest_rel(a, b).confidence_interval(CONFIDENCE)
     boot = _bootstrap_interval(d, n_resamples, seed, "BCa")
     if not (math.isfinite(boot.low) and math.isfinite(boot.high)):  # BCa degenerates on a few distinct values
         boot = _bootstrap_interval(d, n_resamples, seed, "percentile")
     return PairedDifference(mean, float(ci.low), float(ci.high), float(boot.low), float(boot.high), n, sd)
+
+
+@functools.cache
+def sign_test_min_pairs(confidence: float = CONFIDENCE) -> int:
+    """Fewest pairs whose differences, all on one side of a value, reject it as the median at
+    this confidence (scipy's exact two-sided binomial test): 6 at 95 % (p = 2 · 0.5⁶ = 0.031)."""
+    n = 1
+    while stats.binomtest(n, n, 0.5).pvalue > 1 - confidence:
+        n += 1
+    return n
 
 
 def _bootstrap_interval(d: np.ndarray, n_resamples: int, seed: int, method: str):
@@ -167,6 +184,8 @@ def verdict(diff: PairedDifference, margin: float, higher_is_better: bool) -> Ve
             return Verdict("equivalent", None)
         if lo > 0 or hi < 0:
             return Verdict("better" if (lo > 0) == higher_is_better else "worse", None)
+    if diff.sd == 0.0 and diff.n < sign_test_min_pairs():  # no spread, too few pairs: no test at this n decides
+        return Verdict("inconclusive", math.inf)
     return Verdict("inconclusive", min_detectable_difference(diff.sd, diff.n))
 
 
