@@ -51,6 +51,13 @@ def test_metrics_on_a_hand_made_trajectory():
     assert m["offroad"] == 1.0 and m["survival_s"] == 0.5 and m["completion_pct"] == pytest.approx(100 * 10 / 30)
     agg = aggregate([{"x": 1.0}, {"x": 3.0}])
     assert agg["x"]["mean"] == 2.0 and agg["x"]["lo"] == pytest.approx(2 - 12.7062047 * np.sqrt(2) / np.sqrt(2))
+    # A car that never moved (held at a standstill): per-distance scores are undefined, not 0 or 10⁹ per km
+    traj["distance_m"], traj["departure"] = np.zeros(4), np.array(["", "", "offset", ""])
+    m = episode_metrics(traj, dt)
+    assert math.isnan(m["lane_departures_per_km"]) and math.isnan(m["completion_pct"]) and m["distance_m"] == 0.0
+    assert aggregate([m, {**m, "completion_pct": 100.0}])["completion_pct"]["mean"] == 100.0  # NaN left out
+    with pytest.raises(ValueError, match="no steps"):
+        episode_metrics({k: v[:0] for k, v in traj.items()}, dt)
 
 
 def test_env_control_converts_wheel_angles_with_the_sign_convention():

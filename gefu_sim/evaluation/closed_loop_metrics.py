@@ -19,9 +19,13 @@ INTERVENTION_PENALTY_S = 6.0  # Bojarski et al. 2016
 def episode_metrics(traj: dict[str, np.ndarray], dt_s: float) -> dict[str, float]:
     """traj: per policy step, arrays of equal length:
     offset_m (ISO), lane_width_m, distance_m (along the route), intervention (bool),
-    departure ("offroad", "crash", "offset" or ""), wheel_deg (commanded), expert_wheel_deg."""
+    departure ("offroad", "crash", "offset" or ""), wheel_deg (commanded), expert_wheel_deg.
+    Per-distance scores (departures per km, route completion) are NaN for a car that never moved:
+    they are undefined there, not 0 or 10⁹ (aggregation leaves NaN out)."""
     off = np.asarray(traj["offset_m"], float)
     n = len(off)
+    if n == 0:
+        raise ValueError("episode_metrics: the trajectory has no steps")
     elapsed = n * dt_s
     half_free = (np.asarray(traj["lane_width_m"], float) - VEHICLE_WIDTH_M) / 2  # room each side of the car
     in_lane = np.abs(off) <= half_free
@@ -42,11 +46,11 @@ def episode_metrics(traj: dict[str, np.ndarray], dt_s: float) -> dict[str, float
         "rms_offset_m": float(np.sqrt(np.mean(off**2))),
         "sdlp_m": float(np.std(off)),
         "in_lane_pct": 100.0 * float(np.mean(in_lane)),
-        "lane_departures_per_km": departures / max(travelled / 1000.0, 1e-9),
+        "lane_departures_per_km": departures / (travelled / 1000.0) if travelled > 0 else math.nan,
         "offroad": float(np.any(departure == "offroad")),
         "crash": float(np.any(departure == "crash")),
         "distance_m": travelled,
-        "completion_pct": 100.0 * completed / max(travelled, 1e-9) if travelled > 0 else 0.0,
+        "completion_pct": 100.0 * completed / travelled if travelled > 0 else math.nan,
         "survival_s": float(survival),
         "interventions": float(interventions),
         "autonomy_pct": 100.0 * (1.0 - INTERVENTION_PENALTY_S * interventions / elapsed),
