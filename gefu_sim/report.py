@@ -425,7 +425,7 @@ def _differences(study: StudyConfig, ol, cache: Cache) -> list[str]:
 
 
 def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], seconds_taken: float,
-                  commits: list[str], n_sweeps: int = 0) -> list[str]:
+                  commits: list[str], n_sweeps: int = 0, rewritten_by: str | None = None) -> list[str]:
     total = sum(stage_seconds.values())
     group = lambda prefix: sum(v for k, v in stage_seconds.items() if k.startswith(prefix)) / 60  # noqa: E731
     # a sweep's episodes driven by `gefu-sim sweep` before the study ran are in its store, not its clock
@@ -438,7 +438,9 @@ def _reproduction(command: str, machine: str, stage_seconds: dict[str, float], s
             f"Compute time of the study: {total / 60:.0f} min — data {group('data'):.0f}, training {group('train'):.0f}, "
             f"open loop {group('open loop'):.0f}, closed loop {group('closed loop'):.0f}, {sweeps} (each "
             "stage timed when it ran; "
-            f"per stage in `timings.json`). This invocation: {seconds_taken / 60:.1f} min.", "",
+            f"per stage in `timings.json`). "
+            + (f"This report was rewritten from the stored results by `{rewritten_by}` (no stage ran again)."
+               if rewritten_by else f"This invocation: {seconds_taken / 60:.1f} min."), "",
             "Each stage is cached by a fingerprint of its inputs, so rerunning the command redoes only what changed.", ""]
 
 
@@ -569,9 +571,11 @@ def _claims(claims: dict | None) -> list[str]:
 def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,
                  command: str, stage_seconds: dict[str, float], machine: str, results_dir: Path,
                  commits: list[str], claims: dict | None = None, sensors: list[dict] | None = None,
-                 labels: list[dict] | None = None, sweeps: list[dict] | None = None) -> Path:
+                 labels: list[dict] | None = None, sweeps: list[dict] | None = None,
+                 rewritten_by: str | None = None) -> Path:
     """Write results_dir/README.md. open_dir holds metrics.csv and table_ii.md, results_dir/
-    closed_loop/compare.md the comparison; results maps policy → its closed-loop json."""
+    closed_loop/compare.md the comparison; results maps policy → its closed-loop json.
+    rewritten_by: the command that rewrote it from stored results (`gefu-sim report`), if any."""
     ol, cache = _open_loop_rows(open_dir), Cache(cache_path)
     xs, ys, zs = _rank_pairs(study, ol, results)
     rho_off, rho_aut = spearman(xs, ys), spearman(xs, zs)
@@ -590,7 +594,7 @@ def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: 
     lines += _claims(claims)
     lines += _sweeps(sweeps, results, results_dir / "sweeps")
     lines += _differences(study, ol, cache)
-    lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits, len(study.sweeps))
+    lines += _reproduction(command, machine, stage_seconds, seconds_taken, commits, len(study.sweeps), rewritten_by)
     lines += ["## Index", "",
               f"- Open loop: `open_loop/{open_dir.name}/` (metrics.csv, table_ii.md, predictions_*.csv, fig2_sequence.png, "
               "fig3_wrong_direction.png)",

@@ -64,12 +64,14 @@ class StageClock:
         same = old.get("study") == study_name
         self.stages: dict[str, float] = old.get("stages", {}) if same else {}
         self.commits: dict[str, str] = old.get("commits", {}) if same else {}  # the code each stage ran
+        self.machine: str | None = old.get("machine") if same else None  # where the stages last ran
         self.study_name = study_name
 
     def record(self, stage: str, seconds: float) -> None:
         self.stages[stage] = round(seconds, 1)
         self.commits[stage] = git_commit()
-        atomic_write_text(self.path, json.dumps({"study": self.study_name, "machine": machine_line(),
+        self.machine = machine_line()
+        atomic_write_text(self.path, json.dumps({"study": self.study_name, "machine": self.machine,
                                                  "stages": self.stages, "commits": self.commits}, indent=1))
 
     def run(self, stage: str, fn, *args, **kwargs):
@@ -220,13 +222,18 @@ def study_rows(study: StudyConfig, closed: dict[str, dict]) -> dict[str, list[di
     return rows
 
 
-def claims_stage(study: StudyConfig, closed: dict[str, dict]) -> dict:
-    """results/claims.json: the paper's claims tested on the closed-loop episodes (paired by
-    road), validated before it is written; the report is written from it."""
+def study_claims(study: StudyConfig, closed: dict[str, dict]) -> dict:
+    """The paper's claims tested on the closed-loop episodes (paired by road), validated."""
     from gefu_sim.evaluation.claims import build_claims, validate_claims
 
     claims = build_claims(study_rows(study, closed), conditions=study.conditions)
     validate_claims(claims)
+    return claims
+
+
+def claims_stage(study: StudyConfig, closed: dict[str, dict]) -> dict:
+    """results/claims.json (`study_claims`); the report is written from it."""
+    claims = study_claims(study, closed)
     atomic_write_text(results_dir() / "claims.json", json.dumps(claims, indent=1))
     return claims
 
@@ -285,4 +292,70 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
                         machine_line(), results, stage_commits(study, clock), claims=claims, sensors=sensors,
                         labels=labels, sweeps=sweeps)
     _log(f"wrote {path}")
+    return path
+
+
+def stored_closed_loop(study: StudyConfig) -> dict[str, dict]:
+    """Every policy's and training seed's closed-loop result as the study's last run stored it
+    (results/closed_loop/<policy>.json). A missing one, or one driven over other episodes than
+    the study names, is a UserError naming the fix: only `reproduce` drives."""
+    from gefu_sim.errors import UserError
+
+    plan, out = study.closed_loop, results_dir() / "closed_loop"
+    fix = f"run `gefu-sim reproduce --study {study.name}`, which drives what is missing"
+    results = {}
+    for name in study.policies:
+        for seed in study.seeds_of(name):
+            label = seed_name(name, seed)
+            path = out / f"{label}.json"
+            stored = _cached_json(path)
+            if stored is None:
+                raise UserError(f"{path}: no stored closed-loop result of {label}; {fix}")
+            driven = (stored.get("episodes"), stored.get("seed"), stored.get("seconds"),
+                      sorted(stored.get("scenarios", {})))
+            wanted = (plan.episodes, plan.seed, plan.seconds, sorted(study.scenarios))
+            if driven != wanted:
+                raise UserError(f"{path}: driven as (episodes, seed, seconds, conditions) = {driven}, the study "
+                                f"{study.name} asks {wanted}; {fix}")
+            results[label] = stored
+    return results
+
+
+def rewrite_report(study: StudyConfig | str = "quick") -> Path:
+    """results/claims.json and results/README.md again from what the study stored — the
+    closed-loop results, the open-loop metrics, the sensor table, the sweeps' summaries and the
+    stage clock — with today's statistics and report code; nothing is trained or driven. The data
+    cache (the report describes it) is built first where it is missing, as `reproduce` would."""
+    from gefu_sim.errors import UserError
+    from gefu_sim.report import write_report
+
+    study = load_study(study) if isinstance(study, str) else study
+    results = results_dir()
+    fix = f"run `gefu-sim reproduce --study {study.name}`"
+    closed = stored_closed_loop(study)  # the cheap checks first: a missing result fails before any recording
+    sensors = _cached_json(results / "sensors.json")
+    if sensors is None or sensors.get("stamp", {}).get("conditions") != list(study.conditions):
+        raise UserError(f"{results / 'sensors.json'}: no stored sensor table of the study's conditions; {fix}")
+    sweeps = []
+    for name in study.sweeps:
+        summary = _cached_json(results / "sweeps" / name / "summary.json")
+        if summary is None:
+            raise UserError(f"{results / 'sweeps' / name / 'summary.json'}: sweep {name} has no stored summary; {fix}")
+        sweeps.append(summary)
+    clock = StageClock(results / "timings.json", study.name)
+    if not clock.stages:
+        raise UserError(f"{clock.path}: no stage times of the study {study.name}; {fix}")
+    if not sim_cache_is_current(study.profile):
+        _log(f"data ({study.profile}): record and build the cache the report describes")
+    cache_path = sim_cache(study.profile)
+    open_dir = results / "open_loop" / cache_path.stem
+    if not (open_dir / "metrics.csv").exists():
+        raise UserError(f"{open_dir / 'metrics.csv'}: no stored open-loop metrics; {fix}")
+    claims = study_claims(study, closed)
+    path = write_report(study, cache_path, open_dir, closed, 0.0, f"gefu-sim reproduce --study {study.name}", clock.stages,
+                        clock.machine or "unknown (not in timings.json)", results, stage_commits(study, clock),
+                        claims=claims, sensors=sensors["rows"], labels=label_stage(study), sweeps=sweeps,
+                        rewritten_by=f"gefu-sim report --study {study.name}")
+    atomic_write_text(results / "claims.json", json.dumps(claims, indent=1))  # after the report: both or neither
+    _log(f"wrote {path} and {results / 'claims.json'}")
     return path

@@ -3,6 +3,7 @@
 import csv
 import dataclasses
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -252,3 +253,86 @@ def test_the_open_loop_section_shows_the_spread_over_training_seeds(study):
     path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
                         "test machine", root, ["abc123"])
     assert "| aps | 0, 1, 2 | 30.0, 32.0, 34.0 | 32.0 ± 2.0 |" in path.read_text()
+
+
+def _stored_study(study, monkeypatch, machine="machine of the run"):
+    """The fixture's outputs laid out as a finished study leaves them in a workspace (results/
+    and the data cache), for a study of the fixture's policies; returns (study config, closed)."""
+    import shutil
+
+    from gefu_sim import reproduce
+    from gefu_sim.study import load_study
+
+    cache, open_dir, results, clock, root = study
+    work = root / "work"
+    (work / "results" / "closed_loop").mkdir(parents=True)
+    monkeypatch.chdir(work)
+    cfg = dataclasses.replace(load_study("quick"), models=tuple(RMSE), baselines=("straight",), training_seeds=(0,),
+                              single_seed_models=(), sweeps=())
+    plan = cfg.closed_loop
+    closed = {}
+    for p, r in results.items():
+        closed[p] = {**r, "episodes": plan.episodes, "seed": plan.seed, "seconds": plan.seconds,
+                     "scenarios": {sc: {} for sc in cfg.scenarios}}
+        (work / "results" / "closed_loop" / f"{p}.json").write_text(json.dumps(closed[p]))
+    shutil.copy(root / "closed_loop" / "compare.md", work / "results" / "closed_loop" / "compare.md")
+    shutil.copytree(open_dir, work / "results" / "open_loop" / "sim_quick")
+    (work / "results" / "sensors.json").write_text(json.dumps({"stamp": {"conditions": list(cfg.conditions)}, "rows": []}))
+    (work / "results" / "timings.json").write_text(json.dumps({"study": "quick", "machine": machine,
+                                                               "stages": clock.stages, "commits": {"data": "abc123"}}))
+    (work / "data" / "cache").mkdir(parents=True)
+    shutil.copy(cache, work / "data" / "cache" / "sim_quick.h5")
+    # the real data stage records 16 drives: here the fixture's cache stands in for it
+    monkeypatch.setattr(reproduce, "sim_cache_is_current", lambda profile: True)
+    monkeypatch.setattr(reproduce, "sim_cache", lambda profile, progress=True: work / "data" / "cache" / f"sim_{profile}.h5")
+    monkeypatch.setattr(reproduce, "label_stage", lambda s: [])
+    return cfg, closed
+
+
+def test_the_report_is_rewritten_from_the_stored_results_alone(study, monkeypatch):
+    """`gefu-sim report`: claims.json and README.md from the stores, with today's statistics, the
+    stage clock's machine and commits, and a line saying no stage ran again."""
+    from gefu_sim.evaluation.claims import claim_sentence
+    from gefu_sim.reproduce import rewrite_report, study_claims
+
+    cfg, closed = _stored_study(study, monkeypatch)
+    path = rewrite_report(cfg)
+    text = path.read_text()
+    claims = json.loads((path.parent / "claims.json").read_text())
+    assert claims == json.loads(json.dumps(study_claims(cfg, closed)))
+    assert claims["claims"] and all(f"- {claim_sentence(e)}" in text for e in claims["claims"])
+    assert "Machine: machine of the run" in text and "Results produced by commit `abc123`" in text
+    assert "This report was rewritten from the stored results by `gefu-sim report --study quick` (no stage ran again)." in text
+    assert "Command: `gefu-sim reproduce --study quick`" in text
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda w: (w / "results" / "closed_loop" / "dbl.json").unlink(),
+     "dbl.json: no stored closed-loop result of dbl; run `gefu-sim reproduce --study quick`, which drives what is missing"),
+    (lambda w: (w / "results" / "closed_loop" / "aps.json").write_text(json.dumps({"episodes": 1, "seed": 100})),
+     "aps.json: driven as (episodes, seed, seconds, conditions) = (1, 100, None, []), the study quick asks"),
+    (lambda w: (w / "results" / "sensors.json").write_text("{not json"),
+     "sensors.json: no stored sensor table of the study's conditions; run `gefu-sim reproduce --study quick`"),
+    (lambda w: (w / "results" / "open_loop" / "sim_quick" / "metrics.csv").unlink(),
+     "metrics.csv: no stored open-loop metrics; run `gefu-sim reproduce --study quick`"),
+])
+def test_a_missing_or_mismatched_store_is_named_and_nothing_is_written(study, monkeypatch, damage, message):
+    from gefu_sim.errors import UserError
+    from gefu_sim.reproduce import rewrite_report
+
+    cfg, _ = _stored_study(study, monkeypatch)
+    work = Path.cwd()
+    damage(work)
+    with pytest.raises(UserError, match=re.escape(message)):
+        rewrite_report(cfg)
+    assert not (work / "results" / "README.md").exists() and not (work / "results" / "claims.json").exists()
+
+
+def test_the_report_command_names_the_missing_store_in_one_line(tmp_path, monkeypatch):
+    from cli_inprocess import run_main
+
+    monkeypatch.chdir(tmp_path)
+    r = run_main("report", "--study", "quick")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert "results/closed_loop/aps.json: no stored closed-loop result of aps; run `gefu-sim reproduce --study quick`" in r.stderr

@@ -6,7 +6,7 @@ exit code 2.
   data      collect, dataset build|info|show
   models    train, evaluate-offline
   driving   evaluate, compare, policies, baseline train
-  study     reproduce, sweep, bench, realism
+  study     reproduce, report, sweep, bench, realism
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""`gefu-sim reproduce | sweep | bench | realism`: the whole study, dose-response sweeps, the
-benchmarks, the simulator's realism."""
+"""`gefu-sim reproduce | report | sweep | bench | realism`: the whole study, its report rewritten
+from stored results, dose-response sweeps, the benchmarks, the simulator's realism."""
 
 from __future__ import annotations
 
@@ -20,6 +20,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     command = f"gefu-sim reproduce --study {name}" + (" --backend ray" if args.backend == "ray" else "")
     path = reproduce(study, command=command, backend=args.backend)
     print(f"wrote {path}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from gefu_sim.reproduce import rewrite_report
+    from gefu_sim.study import PROFILE_STUDY, load_study
+
+    study = load_study(args.study or PROFILE_STUDY[args.profile])
+    print(f"wrote {rewrite_report(study)}")
     return 0
 
 
@@ -114,6 +123,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="where the closed loop runs (ray: a local Ray, or the cluster in RAY_ADDRESS)")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("report", help="rewrite results/claims.json and results/README.md from the study's stored "
+                                      "results (nothing trained or driven)")
+    p.add_argument("--study", default=None, help="a study definition, as for reproduce (default: the profile's)")
+    p.add_argument("--profile", choices=["quick", "paper"], default="quick", help="without --study, this profile's study")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("sweep", help="dose-response: vary one scenario key, drive every policy at each value")
     p.add_argument("name", nargs="?", default=None, help="a named sweep (sweeps/*.toml, see --list) or a .toml path")
