@@ -460,22 +460,36 @@ def _sweep_lines(summary: dict) -> list[str]:
     lines = [f"**{name}** — {summary['description']}: `{param}` over {_values_text(values)} "
              f"({summary['episodes']} episodes × {summary['seconds']:g} s per value and policy, seeds from "
              f"{summary['seed']}; plots: {plots}; table: [`sweeps/{name}/table.md`](sweeps/{name}/table.md)).", ""]
+    undecided = brk.get("undecided", {})  # summaries written before the paired rule have none
+
+    def held(p: str) -> str:
+        n = len(undecided.get(p, []))
+        return p.upper() + (f" (no interval at {n} of {len(values)} values)" if n else "")
+
+    below = f"{brk['metric']} more than {brk['margin']:g} below the expert's" + (
+        " on paired episodes" if brk.get("rule") == "paired vs expert" else " interval")
     if broken:
         first, point = broken[0]
         rest = "; ".join(f"{p.upper()} at {pt['value']:g}" for p, pt in broken[1:])
-        lines.append(f"- Breaks first ({brk['metric']} {brk['margin']:g} below the expert's interval): {first.upper()}, at "
-                     f"`{param}` = {point['value']:g}" + (f"; then {rest}" if rest else "")
-                     + (f". Did not break in the range: {', '.join(p.upper() for p in intact)}." if intact else "."))
+        lines.append(f"- Breaks first ({below}): {first.upper()}, at `{param}` = {point['value']:g}"
+                     + (f"; then {rest}" if rest else "")
+                     + (f". Not shown to break in the range: {', '.join(held(p) for p in intact)}." if intact else "."))
     else:
-        lines.append(f"- No model broke in the range ({brk['metric']} never {brk['margin']:g} below the expert's interval).")
+        lines.append(f"- No model was shown to break in the range ({below}): {', '.join(held(p) for p in intact)}.")
     floor = brk["points"].get("straight")
-    lines.append("- Zero steering (the floor) " + (f"falls below the expert from {floor['value']:g} on."
-                                                   if floor else "never falls below the expert here: these episodes "
-                                                   "cannot separate driving from not steering."))
+    floor_text = (f"falls below the expert from {floor['value']:g} on." if floor else
+                  f"is not shown to fall below the expert: no interval at {len(undecided['straight'])} of {len(values)} "
+                  "values (too few episodes, or all alike over fewer than 6)." if undecided.get("straight") else
+                  "never falls below the expert here: these episodes cannot separate driving from not steering.")
+    lines.append("- Zero steering (the floor) " + floor_text)
     for fusion, by_metric in summary["fusion_better_than_both"].items():
         parts = [f"{metric_rule(m).label} at {_values_text(v)}" for m, v in by_metric.items() if v]
+        open_ = [f"{metric_rule(m).label} at {len(v)}" for m, v in summary.get("fusion_undecided", {}).get(fusion, {}).items()
+                 if v]
         lines.append(f"- {fusion.upper()} better than both APS and DVS (paired, 95 % intervals excluding 0): "
-                     + ("; ".join(parts) if parts else "at no value") + ".")
+                     + ("; ".join(parts) if parts else "at no value")
+                     + (f" (no interval for a comparison: {', '.join(open_)} of {len(values)} values)" if open_ else "")
+                     + ".")
     return lines + [""]
 
 
@@ -503,12 +517,12 @@ def _sweeps(summaries: list[dict] | None, results: dict | None = None, sweeps_di
     wins = sum(bool(v) for s in summaries for by in s["fusion_better_than_both"].values() for v in by.values())
     lines = ["## When does fusion beat a single sensor? (RQ2, from the sweeps)", "",
              "Each sweep varies one stressor of a base condition, and every policy drives the same seeds at every value "
-             "(`gefu-sim sweep`, gefu_sim/sweep/). A model *breaks* at the first value where its interval of the "
-             "breaking metric lies wholly below the expert's by more than the margin; fusion is *better than both* "
-             "single sensors where its paired differences to APS and to DVS both exclude 0 in its favour. "
-             f"Over the {len(summaries)} sweeps, fusion is better than both single sensors on "
-             f"{wins} (sweep, model, metric) combinations" + (" — the honest answer here is that, at this size, it "
-                                                               "never is." if not wins else "."), ""]
+             "(`gefu-sim sweep`, gefu_sim/sweep/). A model *breaks* at the first value where its paired difference to "
+             "the expert on the breaking metric (same seeds) lies wholly beyond the margin on the worse side; fusion is "
+             "*better than both* single sensors where its paired differences to APS and to DVS both exclude 0 in its "
+             "favour. A value whose pairs give no interval (fewer than 2, or all alike over fewer than 6) decides "
+             f"neither. Over the {len(summaries)} sweeps, fusion is better than both single sensors on "
+             f"{wins} (sweep, model, metric) combinations" + (" — at this size none is shown." if not wins else "."), ""]
     for summary in summaries:
         stale = stale_sweep_policies(summary, results, sweeps_dir) if results and sweeps_dir else []
         if stale:

@@ -336,12 +336,7 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     sensors = _cached_json(results / "sensors.json")
     if sensors is None or sensors.get("stamp", {}).get("conditions") != list(study.conditions):
         raise UserError(f"{results / 'sensors.json'}: no stored sensor table of the study's conditions; {fix}")
-    sweeps = []
-    for name in study.sweeps:
-        summary = _cached_json(results / "sweeps" / name / "summary.json")
-        if summary is None:
-            raise UserError(f"{results / 'sweeps' / name / 'summary.json'}: sweep {name} has no stored summary; {fix}")
-        sweeps.append(summary)
+    sweeps = [_restated_sweep(study, name, fix) for name in study.sweeps]
     clock = StageClock(results / "timings.json", study.name)
     if not clock.stages:
         raise UserError(f"{clock.path}: no stage times of the study {study.name}; {fix}")
@@ -357,5 +352,23 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
                         claims=claims, sensors=sensors["rows"], labels=label_stage(study), sweeps=sweeps,
                         rewritten_by=f"gefu-sim report --study {study.name}")
     atomic_write_text(results / "claims.json", json.dumps(claims, indent=1))  # after the report: both or neither
-    _log(f"wrote {path} and {results / 'claims.json'}")
+    for summary in sweeps:
+        atomic_write_text(results / "sweeps" / summary["sweep"] / "summary.json", json.dumps(summary, indent=1, default=float))
+    _log(f"wrote {path}, {results / 'claims.json'} and the sweeps' summaries")
     return path
+
+
+def _restated_sweep(study: StudyConfig, name: str, fix: str) -> dict:
+    """A sweep's stored summary with its breaking points and fusion wins decided again, by
+    today's rule, from the per-episode rows of its stored closed-loop results."""
+    from gefu_sim.errors import UserError
+    from gefu_sim.study import study_sweep
+    from gefu_sim.sweep.results import sweep_verdicts
+
+    folder = results_dir() / "sweeps" / name
+    summary = _cached_json(folder / "summary.json")
+    if summary is None:
+        raise UserError(f"{folder / 'summary.json'}: sweep {name} has no stored summary; {fix}")
+    cfg = study_sweep(study, name)
+    closed = {p: r for p in cfg.all_policies if (r := _cached_json(folder / "closed_loop" / f"{p}.json")) is not None}
+    return {**summary, **sweep_verdicts(cfg, closed)}

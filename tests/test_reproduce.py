@@ -206,18 +206,21 @@ def test_the_sweeps_section_answers_rq2_from_the_summaries(study):
     summary = {"sweep": "illuminance", "description": "light falls", "param": "lighting.ambient",
                "values": [1.0, 0.01, 1e-4], "episodes": 3, "seconds": 10.0, "seed": 100,
                "plots": ["autonomy_pct.png"],
-               "breaking": {"metric": "autonomy_pct", "margin": 10.0,
+               "breaking": {"metric": "autonomy_pct", "margin": 10.0, "rule": "paired vs expert",
                             "points": {"aps": {"value": 1e-4, "x": 1e-4}, "dvs": {"value": 0.01, "x": 0.01}, "cmb": None,
-                                       "straight": {"value": 1.0, "x": 1.0}}},
-               "fusion_better_than_both": {"cmb": {"mean_abs_offset_m": [1e-4], "autonomy_pct": []}}}
+                                       "straight": {"value": 1.0, "x": 1.0}},
+                            "undecided": {"aps": [], "dvs": [], "cmb": [1.0], "straight": []}},
+               "fusion_better_than_both": {"cmb": {"mean_abs_offset_m": [1e-4], "autonomy_pct": []}},
+               "fusion_undecided": {"cmb": {"mean_abs_offset_m": [], "autonomy_pct": [1.0, 0.01]}}}
     path = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick", clock.stages,
                         "test machine", root, ["abc123"], sweeps=[summary])
     text = path.read_text()
     assert "## When does fusion beat a single sensor? (RQ2, from the sweeps)" in text
     # ordered along the sweep: DVS breaks at the second value, before APS at the third
-    assert "Breaks first (autonomy_pct 10 below the expert's interval): DVS, at `lighting.ambient` = 0.01; then APS at " \
-           "0.0001. Did not break in the range: CMB." in text
-    assert "- CMB better than both APS and DVS (paired, 95 % intervals excluding 0): mean |offset| at 0.0001." in text
+    assert "Breaks first (autonomy_pct more than 10 below the expert's on paired episodes): DVS, at `lighting.ambient` = " \
+           "0.01; then APS at 0.0001. Not shown to break in the range: CMB (no interval at 1 of 3 values)." in text
+    assert ("- CMB better than both APS and DVS (paired, 95 % intervals excluding 0): mean |offset| at 0.0001 (no interval "
+            "for a comparison: autonomy at 2 of 3 values).") in text
     assert "fusion is better than both single sensors on 1 (sweep, model, metric) combinations." in text
 
 

@@ -108,6 +108,40 @@ def test_a_sweep_runs_end_to_end_and_its_table_holds_the_stores_numbers(tmp_path
     assert again["rows"] == summary["rows"]
 
 
+def _episodes(cfg, autonomy_by_value: dict[float, list[float]]) -> dict:
+    """A closed-loop result whose episode k at each value scores autonomy_by_value[value][k]."""
+    return {"per_episode": [{"scenario": sc.name, "seed": 100 + k, "autonomy_pct": a, "mean_abs_offset_m": 0.1}
+                            for value, sc in zip(cfg.values, cfg.scenarios())
+                            for k, a in enumerate(autonomy_by_value[value])]}
+
+
+def test_breaking_points_and_fusion_wins_come_from_paired_episodes_and_say_when_undecided():
+    from gefu_sim.sweep.results import sweep_verdicts
+
+    cfg = adhoc_sweep("day", "lighting.ambient", (1.0, 0.1, 0.01), ("aps", "dvs", "cmb", "dbl"), name="t")
+    full, six = [100.0] * 6, [100.0, 100, 100, 100, 100, 100]
+    closed = {
+        "expert": _episodes(cfg, {v: full for v in cfg.values}),
+        # APS: alike over 2 episodes at 0.1 (no interval: undecided, however far below), then 6 alike at 0.01
+        "aps": _episodes(cfg, {1.0: six, 0.1: [40.0, 40.0], 0.01: [40.0] * 6}),
+        # DVS: ~21 points below the expert with a spread whose interval reaches past −10: not shown to
+        # break, at every value with an interval
+        "dvs": _episodes(cfg, {v: [90.0, 60, 90, 85, 60, 88] for v in cfg.values}),
+        "cmb": _episodes(cfg, {1.0: six, 0.1: [100.0, 100.0], 0.01: [100.0, 95, 100, 98, 100, 97]}),
+        "straight": _episodes(cfg, {v: [-20.0, -20.0] for v in cfg.values}),
+    }
+    out = sweep_verdicts(cfg, closed)
+    brk = out["breaking"]
+    assert brk["points"]["aps"] == {"value": 0.01, "x": cfg.x_of(cfg.scenarios()[2], 0.01)}
+    assert brk["undecided"]["aps"] == [0.1]  # a zero-width interval from 2 episodes no longer breaks it
+    assert brk["points"]["dvs"] is None and brk["undecided"]["dvs"] == []
+    assert brk["points"]["straight"] is None and brk["undecided"]["straight"] == list(cfg.values)
+    assert brk["points"]["dbl"] is None  # not driven: nothing decided
+    # CMB against APS and DVS: at 0.01 better than both (six pairs with spread), at 0.1 no interval vs APS
+    assert out["fusion_better_than_both"]["cmb"]["autonomy_pct"] == [0.01]
+    assert out["fusion_undecided"]["cmb"]["autonomy_pct"] == [0.1]  # at 1.0 six alike pairs: an interval, [0, 0]
+
+
 def test_a_test_only_cache_takes_the_models_scaling(tmp_path):
     synthetic_recording(tmp_path / "r.hdf5", seconds=3.0, condition="v0", split="test")
     with pytest.raises(DataError, match="no training samples"):

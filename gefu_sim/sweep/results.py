@@ -3,9 +3,11 @@ value and policy, each metric with its 95 % interval), one plot per metric with 
 value on the x axis, the breaking point of each policy and the values where fusion beats both
 single sensors — results/sweeps/<name>/{table.csv,table.md,<metric>.png,summary.json}.
 
-Breaking point: the first value, in the sweep's order (rising stress), where the policy's 95 %
-interval of the breaking metric lies wholly on the wrong side of the expert's, by more than the
-margin (autonomy: its upper bound below the expert's lower bound minus 10 points, by default).
+Breaking point: the first value, in the sweep's order (rising stress), where the policy is worse
+than the expert on the episodes both drove on the same seeds: the 95 % t-interval of the paired
+difference policy − expert lies wholly beyond the margin on the metric's bad side (autonomy: below
+−10 points, by default). Values where the pairs give no interval (too few, or all alike over
+fewer than 6: verdicts.paired_differences) are listed as undecided, not as held.
 
 Fusion beats both single sensors at a value when the paired differences fusion − APS and
 fusion − DVS over the episodes all three drove on the same seeds are both *better* under the
@@ -81,46 +83,68 @@ def sweep_rows(cfg: SweepConfig, closed: dict[str, dict], open_dir: Path | None,
     return rows
 
 
-def breaking_points(cfg: SweepConfig, rows: list[dict]) -> dict[str, dict | None]:
-    """Per policy (the expert excepted): the first value where it breaks, or None."""
+def _paired(closed: dict[str, dict], a: str, b: str, scenario: str, metric: str):
+    """a − b over the episodes both drove in `scenario` on the same seeds (verdicts.paired_differences)."""
+    rows = {p: [r for r in closed[p].get("per_episode", []) if r["scenario"] == scenario] for p in (a, b)}
+    return paired_differences(*pair_rows(rows[a], rows[b], ("scenario", "seed")).values(metric))
+
+
+def breaking_points(cfg: SweepConfig, closed: dict[str, dict]) -> tuple[dict[str, dict | None], dict[str, list[float]]]:
+    """(points, undecided). points: per policy (the expert excepted), the first value in the
+    sweep's order where it is worse than the expert by more than the margin on paired episodes
+    — the 95 % t-interval of policy − expert wholly beyond the margin on the metric's bad side —
+    as {"value", "x"}, or None. undecided: per policy, the values before that where the pairs
+    gave no interval (fewer than 2, or all alike over fewer than 6: verdicts.paired_differences),
+    so a None there means "not shown to break", not "held"."""
     metric, margin = cfg.breaking.metric, cfg.breaking.margin
     higher = metric_rule(metric).higher_is_better
-    expert = {r["value"]: r[metric] for r in rows if r["policy"] == CEILING}
-    out = {}
+    points: dict[str, dict | None] = {}
+    undecided: dict[str, list[float]] = {}
     for policy in [p for p in cfg.all_policies if p != CEILING]:
-        out[policy] = None
-        for r in (r for r in rows if r["policy"] == policy):
-            e, m = expert[r["value"]], r[metric]
-            if not all(math.isfinite(v) for v in (e["lo"], e["hi"], m["lo"], m["hi"])):
-                continue
-            broke = m["hi"] < e["lo"] - margin if higher else m["lo"] > e["hi"] + margin
-            if broke:
-                out[policy] = {"value": r["value"], "x": r["x"]}
+        points[policy], undecided[policy] = None, []
+        if policy not in closed or CEILING not in closed:
+            continue
+        for value, sc in zip(cfg.values, cfg.scenarios()):
+            d = _paired(closed, policy, CEILING, sc.name, metric)
+            if not (math.isfinite(d.ci_low) and math.isfinite(d.ci_high)):
+                undecided[policy].append(value)
+            elif (d.ci_high < -margin) if higher else (d.ci_low > margin):
+                points[policy] = {"value": value, "x": cfg.x_of(sc, value)}
                 break
-    return out
+    return points, undecided
 
 
-def fusion_wins(cfg: SweepConfig, closed: dict[str, dict]) -> dict[str, dict[str, list[float]]]:
-    """Per fusion model and closed-loop metric: the values where it is better than both APS and
-    DVS on paired episodes (empty lists where never; absent where a model was not driven)."""
-    out: dict[str, dict[str, list[float]]] = {}
+def fusion_wins(cfg: SweepConfig, closed: dict[str, dict]) -> tuple[dict[str, dict[str, list[float]]],
+                                                                     dict[str, dict[str, list[float]]]]:
+    """(wins, undecided). wins: per fusion model and closed-loop metric, the values where it is
+    better than both APS and DVS on paired episodes (empty lists where never; absent where a
+    model was not driven). undecided: the values where a comparison had no interval at all."""
+    wins: dict[str, dict[str, list[float]]] = {}
+    undecided: dict[str, dict[str, list[float]]] = {}
     if not all(p in closed for p in SINGLES):
-        return out
+        return wins, undecided
     for fusion in (f for f in FUSION if f in closed):
-        out[fusion] = {}
+        wins[fusion], undecided[fusion] = {}, {}
         for metric in ("mean_abs_offset_m", "autonomy_pct"):
-            rule, wins = metric_rule(metric), []
+            rule = metric_rule(metric)
+            wins[fusion][metric], undecided[fusion][metric] = [], []
             for value, sc in zip(cfg.values, cfg.scenarios()):
-                verdicts = []
-                for single in SINGLES:
-                    a = [r for r in closed[fusion]["per_episode"] if r["scenario"] == sc.name]
-                    b = [r for r in closed[single]["per_episode"] if r["scenario"] == sc.name]
-                    diff = paired_differences(*pair_rows(a, b, ("scenario", "seed")).values(metric))
-                    verdicts.append(verdict(diff, rule.margin, rule.higher_is_better).label)
-                if verdicts == ["better", "better"]:
-                    wins.append(value)
-            out[fusion][metric] = wins
-    return out
+                diffs = [_paired(closed, fusion, single, sc.name, metric) for single in SINGLES]
+                if not all(math.isfinite(d.ci_low) for d in diffs):
+                    undecided[fusion][metric].append(value)
+                if [verdict(d, rule.margin, rule.higher_is_better).label for d in diffs] == ["better", "better"]:
+                    wins[fusion][metric].append(value)
+    return wins, undecided
+
+
+def sweep_verdicts(cfg: SweepConfig, closed: dict[str, dict]) -> dict:
+    """The summary's decided parts, from the per-episode rows alone (so a report can restate
+    them from a sweep's stored closed-loop results): breaking points and fusion wins."""
+    points, undecided = breaking_points(cfg, closed)
+    wins, wins_undecided = fusion_wins(cfg, closed)
+    return {"breaking": {"metric": cfg.breaking.metric, "margin": cfg.breaking.margin, "rule": "paired vs expert",
+                         "points": points, "undecided": undecided},
+            "fusion_better_than_both": wins, "fusion_undecided": wins_undecided}
 
 
 def _fmt(iv: dict[str, float], decimals: int) -> str:
@@ -202,8 +226,6 @@ def write_results(cfg: SweepConfig, closed: dict[str, dict], open_dir: Path | No
     """table.csv, table.md, one PNG per metric and summary.json in `out` (cache_path: the
     open-loop cache, for the zero-steering floor's RMSE); returns the summary."""
     rows = sweep_rows(cfg, closed, open_dir, cache_path)
-    breaks = breaking_points(cfg, rows)
-    wins = fusion_wins(cfg, closed)
     atomic_write_text(out / "table.csv", _csv(rows))
     atomic_write_text(out / "table.md", f"# Sweep {cfg.name}: {cfg.description}\n\n{table_markdown(cfg, rows)}\n")
     plots = []
@@ -215,8 +237,6 @@ def write_results(cfg: SweepConfig, closed: dict[str, dict], open_dir: Path | No
                "values": list(cfg.values), "x": cfg.x, "x_label": cfg.axis_label, "log_x": cfg.log_x,
                "couple": list(cfg.couple), "set": dict(cfg.fixed), "policies": list(cfg.all_policies),
                "episodes": cfg.closed_loop.episodes, "seconds": cfg.closed_loop.seconds, "seed": cfg.closed_loop.seed,
-               "open_loop_seconds": cfg.open_loop.seconds,
-               "breaking": {"metric": cfg.breaking.metric, "margin": cfg.breaking.margin, "points": breaks},
-               "fusion_better_than_both": wins, "plots": plots, "rows": rows}
+               "open_loop_seconds": cfg.open_loop.seconds, **sweep_verdicts(cfg, closed), "plots": plots, "rows": rows}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, default=float))
     return summary
