@@ -577,9 +577,21 @@ def _claims(claims: dict | None) -> list[str]:
              f"seed), training seeds {claims['training_seeds'] or [0]}: {counts}. A verdict is *equivalent* when the "
              "95 % interval of the paired difference lies inside the metric's margin, *better*/*worse* when it "
              "excludes 0, else *inconclusive* with the smallest difference these episodes would detect at 80 % power "
-             "(`gefu_sim/evaluation/verdicts.py`).", ""]
+             "(`gefu_sim/evaluation/verdicts.py`)." + _skipped_claims(claims), ""]
     lines += [f"- {claim_sentence(e)}" for e in entries]
     return lines + [""]
+
+
+def _skipped_claims(claims: dict) -> str:
+    """A sentence on the claims no interval could decide (claims.json's `skipped`), by reason."""
+    ids = {e["id"] for e in claims["claims"]}
+    reasons = [s["reason"] for s in claims.get("skipped", []) if not s["id"].startswith("iqm/") and s["id"] not in ids]
+    if not reasons:
+        return ""
+    alike = sum("no spread" in r for r in reasons)
+    return (f" {len(reasons)} more could not be decided and are listed under `skipped` in claims.json with the reason"
+            + (f"; {alike} of them because every pair differed by the same amount over too few pairs for an interval "
+               "(the sign test needs 6)" if alike else "") + ".")
 
 
 def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,

@@ -179,6 +179,8 @@ def test_the_claims_section_follows_claims_json(study):
     assert "## Claims, tested on paired episodes" in text
     for entry in claims["claims"]:
         assert f"- {claim_sentence(entry)}" in text
+    undecided = [s for s in claims["skipped"] if not s["id"].startswith("iqm/")]  # the floor claims: no straight rows
+    assert undecided and f" {len(undecided)} more could not be decided and are listed under `skipped`" in text
 
 
 def test_the_sensor_table_goes_into_the_report(study):
