@@ -540,8 +540,9 @@ def _labels(rows: list[dict] | None) -> list[str]:
         return []
     lines = ["**What the test labels hold.** The test split is noise-free drives on unseen roads; per condition, the "
              "labels' std, the std of their road part (the expert's curvature feed-forward alone) and the road's "
-             "share of the label variance (1 − var(label − road) / var(label)). An RMSE well below the label std "
-             "on a condition whose labels are mostly road means the model reads the road.", "",
+             "share of the label variance (1 − var(label − road) / var(label)), over the samples the open loop scores "
+             "(slower ones are left out, as the RMSE leaves them out). An RMSE well below the label std on a "
+             "condition whose labels are mostly road means the model reads the road.", "",
              "| condition | test samples | label std (°) | road part std (°) | remainder std (°) | road share |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {r['condition']} | {r['n']} | {r['label_std_deg']:.1f} | {r['road_std_deg']:.1f} | "

@@ -135,7 +135,7 @@ def test_a_constant_difference_over_too_few_pairs_is_skipped_with_the_reason():
     spec = ClaimSpec("e", "the expert beats zero steering by day", "day", "autonomy_pct", "expert", "straight", ("better",))
     out = build_claims(rows, [spec])
     assert out["claims"] == []
-    assert out["skipped"][0] == {"id": "e", "reason": "all 2 pairs differ by exactly +320.0 %: no spread for a "
+    assert out["skipped"][0] == {"id": "e", "reason": "all 2 pairs differ by exactly +320.0 points: no spread for a "
                                                       "t-interval, and the sign test needs 6 pairs for one"}
     validate_claims(out)
 

@@ -61,10 +61,14 @@ def test_split_recordings_fill_their_split_and_carry_the_road_part(tmp_path):
         executed = h5["gefu/executed_steering_wheel_angle"][:, 1]
         assert h5["gefu"].attrs["split"] == "test" and h5["gefu"].attrs["noise_std"] == 0.0
     rows = label_table([train, test])
-    assert [r["condition"] for r in rows] == ["lane_keeping"] and rows[0]["n"] == 128
+    assert [r["condition"] for r in rows] == ["lane_keeping"] and rows[0]["n"] + rows[0]["n_slow"] == 128
     from gefu_sim.evaluation.labels import recording_labels
 
-    _, _, label, road = recording_labels(test)
+    _, _, label, road, speed = recording_labels(test)
+    # the table covers the samples the open loop scores: at or above the protocol's test speed
+    assert rows[0]["n"] == int(np.sum(speed >= 15.0))
+    slow = label_table([test], min_speed_kmh=float(np.median(speed)))[0]
+    assert slow["n"] < rows[0]["n"] and slow["n"] + slow["n_slow"] == 128
     # no injected noise: each step executes the label recorded at the state before it
     np.testing.assert_allclose(executed[1:], label[:-1], atol=1e-3)
     assert np.ptp(road) > 0  # the sine road asks for steering

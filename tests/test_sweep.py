@@ -119,16 +119,16 @@ def test_breaking_points_and_fusion_wins_come_from_paired_episodes_and_say_when_
     from gefu_sim.sweep.results import sweep_verdicts
 
     cfg = adhoc_sweep("day", "lighting.ambient", (1.0, 0.1, 0.01), ("aps", "dvs", "cmb", "dbl"), name="t")
-    full, six = [100.0] * 6, [100.0, 100, 100, 100, 100, 100]
+    six = [100.0] * 6
     closed = {
-        "expert": _episodes(cfg, {v: full for v in cfg.values}),
+        "expert": _episodes(cfg, dict.fromkeys(cfg.values, six)),
         # APS: alike over 2 episodes at 0.1 (no interval: undecided, however far below), then 6 alike at 0.01
         "aps": _episodes(cfg, {1.0: six, 0.1: [40.0, 40.0], 0.01: [40.0] * 6}),
         # DVS: ~21 points below the expert with a spread whose interval reaches past −10: not shown to
         # break, at every value with an interval
-        "dvs": _episodes(cfg, {v: [90.0, 60, 90, 85, 60, 88] for v in cfg.values}),
+        "dvs": _episodes(cfg, dict.fromkeys(cfg.values, [90.0, 60, 90, 85, 60, 88])),
         "cmb": _episodes(cfg, {1.0: six, 0.1: [100.0, 100.0], 0.01: [100.0, 95, 100, 98, 100, 97]}),
-        "straight": _episodes(cfg, {v: [-20.0, -20.0] for v in cfg.values}),
+        "straight": _episodes(cfg, dict.fromkeys(cfg.values, [-20.0, -20.0])),
     }
     out = sweep_verdicts(cfg, closed)
     brk = out["breaking"]

@@ -43,7 +43,7 @@ class MetricRule:
     margin: float
     higher_is_better: bool
     label: str
-    unit: str
+    unit: str  # of a difference (and of the margin): percentage points for shares
     decimals: int
     why: str
 
@@ -60,9 +60,9 @@ METRIC_RULES: Mapping[str, MetricRule] = MappingProxyType({
     "mean_abs_offset_m": MetricRule(0.02, False, "mean |offset|", "m", 3, "0.024 m SDLP = 0.05 % BAC impairment"),
     "rms_offset_m": MetricRule(0.02, False, "RMS offset", "m", 3, "as mean |offset|"),
     "sdlp_m": MetricRule(0.02, False, "SDLP", "m", 3, "0.024 m SDLP = 0.05 % BAC impairment"),
-    "autonomy_pct": MetricRule(2.0, True, "autonomy", "%", 1, "one 6 s intervention per 5 min"),
-    "in_lane_pct": MetricRule(2.0, True, "time in lane", "%", 1, "2 points of driving time"),
-    "completion_pct": MetricRule(2.0, True, "route completion", "%", 1, "2 points of the route"),
+    "autonomy_pct": MetricRule(2.0, True, "autonomy", "points", 1, "one 6 s intervention per 5 min"),
+    "in_lane_pct": MetricRule(2.0, True, "time in lane", "points", 1, "2 points of driving time"),
+    "completion_pct": MetricRule(2.0, True, "route completion", "points", 1, "2 points of the route"),
     "offroad": MetricRule(0.05, False, "off-road rate", "episodes", 2, "one episode in 20"),
     "crash": MetricRule(0.05, False, "crash rate", "episodes", 2, "one episode in 20"),
     "steering_smoothness_deg_per_s": MetricRule(5.0, False, "steering-wheel rate", "°/s", 1,
