@@ -256,7 +256,8 @@ summary = train_mod.train_policy(spec, {str(tiny_cache)!r}, profile, out / "ckpt
 
 
 @pytest.mark.slow
-def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path):
+def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # recordings given as --data are cached under ./data/cache
     policy = tmp_path / "tiny_cmb.toml"
     policy.write_text(f'type = "gefu"\ndescription = "t"\nstrategy = "cmb"\ncheckpoint = "{tmp_path}/cmb.safetensors"\n')
     from cli_inprocess import run_main as run
@@ -271,6 +272,22 @@ def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path):
         assert (out / name).exists(), name
     table = (out / "table_ii.md").read_text()
     assert "reported in the paper, on DDD17" in table and "GEFU@1 CMB (ours)" in table
+    # a noise-free test drive (no training samples to fit a scaling on) is scored with the model's own
+    from gefu_sim.data.cache import build_cache
+    from gefu_sim.data.protocol import LabelScaling, ProtocolConfig
+    from gefu_sim.sensors.inputs import EventScaling
+    from test_data import synthetic_recording
+
+    synthetic_recording(tmp_path / "drive_test.hdf5", seconds=2.0, seed=5, split="test")
+    r = run("evaluate-offline", "--policy", str(policy), "--data", str(tmp_path / "drive_test.hdf5"), "--out-dir",
+            str(tmp_path / "ol"), "--bootstrap", "100")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "tiny_cmb" in (tmp_path / "ol" / "drive_test" / "metrics.csv").read_text()
+    ahead = tmp_path / "ahead.h5"  # labels 100 ms ahead: not what the model learned to predict
+    build_cache([tmp_path / "drive_test.hdf5"], ahead, ProtocolConfig(lookahead_ms=100.0), progress=False,
+                scaling=(EventScaling(1.0, 1.0), LabelScaling(0.0, 1.0)))
+    r = run("evaluate-offline", "--policy", str(policy), "--data", str(ahead), "--out-dir", str(tmp_path / "ol"))
+    assert r.returncode == 2 and "trained on labels 0 ms ahead" in r.stderr and "--lookahead-ms 0" in r.stderr
     r = run("evaluate-offline", "--policy", "nosuch", "--data", str(tiny_cache))
     assert r.returncode == 2 and "unknown policy 'nosuch'" in r.stderr
     missing = tmp_path / "missing.toml"

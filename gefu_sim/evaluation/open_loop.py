@@ -9,6 +9,7 @@ DDD17 numbers and the figures go to results/open_loop/<data>/.
 from __future__ import annotations
 
 import csv
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -55,18 +56,29 @@ def approach_name(strategy: str, model: str, backbone: str = "") -> str:
     return name + (f", {backbone}" if backbone.startswith(("vit", "swin")) else "") + " (ours)"
 
 
-def resolve_data(data: str | Path, window_ms: float, cache_dir: Path = Path("data/cache")) -> Path:
-    """A cache path as it is, or recordings (files/folders) cached once per fingerprint."""
+
+
+def model_protocol(model: GefuModel) -> ProtocolConfig:
+    """The protocol of the cache `model` was trained on (its checkpoint's), or the default one
+    with its window for a checkpoint that predates the field."""
+    stored = model.meta.get("protocol")
+    return ProtocolConfig(**json.loads(stored)) if stored else ProtocolConfig(window_ms=model.window_ms)
+
+
+def resolve_data(data: str | Path, model: GefuModel, cache_dir: Path = Path("data/cache")) -> Path:
+    """A cache path as it is, or recordings (files/folders) cached once per fingerprint with
+    `model`'s protocol and normalisation — a noise-free test drive has no training samples to fit
+    a scaling on, and the models normalise with their own checkpoint's anyway."""
     path = Path(data)
     if path.is_file():
         with open_h5(path) as h5:
             if detect_format(h5) == "cache":
                 return path
     sources = expand_sources([data])
-    cfg = ProtocolConfig(window_ms=window_ms)
+    cfg = model_protocol(model)
     target = cache_dir / f"{path.stem}-{fingerprint(sources, cfg, 200)}.h5"
     if not target.exists():
-        build_cache(sources, target, cfg)
+        build_cache(sources, target, cfg, scaling=(model.event_scaling, model.label_scaling))
     return target
 
 
@@ -114,17 +126,21 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
                 raise UserError(f"policy {seed_name(spec.name, seed)}: checkpoint {ckpt} is missing; train it with "
                                 f"`gefu-sim train --policy {spec.name} --data CACHE`")
             models[seed_name(spec.name, seed)] = (spec, GefuModel(ckpt, strategy=spec.strategy))
-    window = next(iter(models.values()))[1].window_ms
-    cache_path = resolve_data(data, window)
+    cache_path = resolve_data(data, next(iter(models.values()))[1])
     cache = open_with(cache_path, (m.spec.event_source for _, m in models.values()), progress)
     if not len(cache.indices(TEST)):
         raise UserError(f"{cache_path}: no test samples (recordings shorter than the split's 40 s training part?)")
     out = out_root / Path(data).stem
     results = {}
     for name, (_spec, model) in models.items():
+        trained = model_protocol(model)
         if model.window_ms != cache.protocol.window_ms:
             raise UserError(f"policy {name} was trained with {model.window_ms} ms windows but {cache_path} has "
                             f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
+        if trained.lookahead_ms != cache.protocol.lookahead_ms:
+            raise UserError(f"policy {name} was trained on labels {trained.lookahead_ms:g} ms ahead but {cache_path}'s "
+                            f"are {cache.protocol.lookahead_ms:g} ms ahead; build a cache with --lookahead-ms "
+                            f"{trained.lookahead_ms:g}")
         idx, pred, gate = predict_split(model, cache, progress=progress)
         y = cache.steering_deg[idx]
         # late fusion's gate per sample: the weight on the grayscale branch (1 − it on the events)
