@@ -128,8 +128,10 @@ def open_loop_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> 
 
     profile_name = study.profile
     out = results_dir() / "open_loop" / cache_path.stem
+    from gefu_sim.evaluation.metrics import INTERVALS
+
     stamp = {seed_name(n, k): policy_fingerprint(load_policy_spec(n), profile_name, k)
-             for n in study.models for k in study.seeds_of(n)}
+             for n in study.models for k in study.seeds_of(n)} | {"intervals": INTERVALS}
     stamp_path, metrics = out / "stamp.json", out / "metrics.csv"
     # The stamp also holds the metrics file's hash: a metrics.csv replaced since (a checkout of
     # older results, say) no longer matches, and the stage runs again.
@@ -326,6 +328,7 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     closed-loop results, the open-loop metrics, the sensor table, the sweeps' summaries and the
     stage clock — with today's statistics and report code; nothing is trained or driven. The data
     cache (the report describes it) is built first where it is missing, as `reproduce` would."""
+    from gefu_sim.data.cache import Cache
     from gefu_sim.errors import UserError
     from gefu_sim.report import write_report
 
@@ -346,6 +349,7 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     open_dir = results / "open_loop" / cache_path.stem
     if not (open_dir / "metrics.csv").exists():
         raise UserError(f"{open_dir / 'metrics.csv'}: no stored open-loop metrics; {fix}")
+    _rescore_open_loop(open_dir, Cache(cache_path).protocol.window_ms)
     claims = study_claims(study, closed)
     path = write_report(study, cache_path, open_dir, closed, 0.0, f"gefu-sim reproduce --study {study.name}", clock.stages,
                         clock.machine or "unknown (not in timings.json)", results, stage_commits(study, clock),
@@ -356,6 +360,21 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
         atomic_write_text(results / "sweeps" / summary["sweep"] / "summary.json", json.dumps(summary, indent=1, default=float))
     _log(f"wrote {path}, {results / 'claims.json'} and the sweeps' summaries")
     return path
+
+
+def _rescore_open_loop(open_dir: Path, window_ms: float) -> None:
+    """The open-loop metrics again from the stored per-sample predictions where their intervals
+    were made by another method than today's (the stamp says which); the stamp follows, so a
+    `reproduce` with the same checkpoints finds the stage current."""
+    from gefu_sim.evaluation.metrics import INTERVALS
+    from gefu_sim.evaluation.open_loop import rescore
+
+    stamp = _cached_json(open_dir / "stamp.json") or {}
+    if stamp.get("intervals") == INTERVALS:
+        return
+    _log(f"open loop: intervals again from the stored predictions ({INTERVALS})")
+    metrics = rescore(open_dir, window_ms)
+    atomic_write_text(open_dir / "stamp.json", json.dumps({**stamp, "intervals": INTERVALS, "metrics": _sha(metrics)}))
 
 
 def _restated_sweep(study: StudyConfig, name: str, fix: str) -> dict:

@@ -65,6 +65,50 @@ def test_metrics_equal_scikit_learn():
     assert lo < value < hi
 
 
+def test_block_resamples_stay_inside_their_recording_and_one_sample_blocks_are_iid():
+    from gefu_sim.evaluation.metrics import block_indices
+
+    groups = np.array([0] * 7 + [1] * 3 + [2] * 12)  # a recording shorter than a block wraps within itself
+    idx = block_indices(groups, 5, 200, np.random.default_rng(0))
+    assert idx.shape == (200, 22)
+    blocks = idx[:, :20].reshape(200, 4, 5)
+    assert (groups[blocks] == groups[blocks[..., :1]]).all()  # one recording per block
+    step = np.diff(blocks, axis=-1)  # consecutive, or a wrap back to the recording's start
+    assert np.isin(step, [1, -6, -2, -11]).all()
+    iid = block_indices(groups, 1, 50, np.random.default_rng(1))
+    assert np.array_equal(iid, np.random.default_rng(1).integers(0, 22, (50, 22)))
+
+
+def test_block_bootstrap_covers_autocorrelated_errors_where_the_iid_one_is_too_narrow():
+    """Errors of consecutive 50 ms windows, AR(1) with a 1 s correlation time (the quick study's
+    models: 0.46 at 1 s): the spread of RMSE over independent drives is what the interval should
+    reach; resampling single samples misses most of it."""
+    rng = np.random.default_rng(0)
+    n, phi = 600, np.exp(-0.05 / 1.0)
+
+    def drive():
+        e = np.zeros(n)
+        for k in range(1, n):
+            e[k] = phi * e[k - 1] + np.sqrt(1 - phi**2) * rng.standard_normal()
+        return e
+
+    y = 10 * np.sin(np.arange(n) * 0.05 / 3)  # the road's steering, the same on every drive
+    truth = np.std([rmse(y, y + 5 * drive()) for _ in range(200)])  # over independent drives
+    widths = {1: [], 60: []}
+    for _ in range(8):
+        p = y + 5 * drive()
+        for block in widths:
+            _, lo, hi = bootstrap(y, p, n_boot=400, block=block)["rmse_deg"]
+            widths[block].append((hi - lo) / (2 * 1.96))  # the interval's implied sd
+    assert np.mean(widths[1]) < 0.4 * truth  # i.i.d.: far too narrow
+    assert 0.6 * truth < np.mean(widths[60]) < 1.5 * truth  # 3 s blocks: about right
+
+
+def test_explained_variance_is_nan_for_labels_that_do_not_vary():
+    assert np.isnan(explained_variance(np.full(7, 0.1), np.zeros(7)))
+    assert explained_variance(np.array([0.1, 0.2, 0.3]), np.array([0.1, 0.2, 0.3])) == 1.0
+
+
 def test_checkpoint_round_trip_and_mismatch_errors(tmp_path):
     model = build_model("gefu1", "resnet18")
     save_checkpoint(tmp_path / "m.safetensors", model, {"architecture": "gefu1", "backbone": "resnet18", "strategy": "cmb"})

@@ -7,6 +7,7 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gefu_sim.data.cache import build_cache
@@ -282,6 +283,9 @@ def _stored_study(study, monkeypatch, machine="machine of the run"):
         (work / "results" / "closed_loop" / f"{p}.json").write_text(json.dumps(closed[p]))
     shutil.copy(root / "closed_loop" / "compare.md", work / "results" / "closed_loop" / "compare.md")
     shutil.copytree(open_dir, work / "results" / "open_loop" / "sim_quick")
+    from gefu_sim.evaluation.metrics import INTERVALS  # scored by today's method: nothing to rescore
+
+    (work / "results" / "open_loop" / "sim_quick" / "stamp.json").write_text(json.dumps({"intervals": INTERVALS}))
     (work / "results" / "sensors.json").write_text(json.dumps({"stamp": {"conditions": list(cfg.conditions)}, "rows": []}))
     (work / "results" / "timings.json").write_text(json.dumps({"study": "quick", "machine": machine,
                                                                "stages": clock.stages, "commits": {"data": "abc123"}}))
@@ -341,3 +345,35 @@ def test_the_report_command_names_the_missing_store_in_one_line(tmp_path, monkey
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
     assert "results/closed_loop/aps.json: no stored closed-loop result of aps; run `gefu-sim reproduce --study quick`" in r.stderr
+
+
+def test_the_report_rescores_open_loop_intervals_made_by_another_method(study, monkeypatch):
+    """Metrics whose stamp names another interval method are redone from the stored per-sample
+    predictions (no model runs); the stamp then names today's, and the point values stay."""
+    from gefu_sim.evaluation.metrics import INTERVALS
+    from gefu_sim.reproduce import rewrite_report
+
+    cfg, _ = _stored_study(study, monkeypatch)
+    ol = Path.cwd() / "results" / "open_loop" / "sim_quick"
+    rng = np.random.default_rng(0)
+    n = 200
+    y = 10 * np.sin(np.arange(n) / 20)
+    cond = np.where(np.arange(n) < n // 2, "night", "stop_and_go")
+    for p, r in RMSE.items():
+        pred = y + r / 10 * rng.standard_normal(n)
+        (ol / f"predictions_{p}.csv").write_text("index,t_s,recording,condition,steering_deg,predicted_deg\n" + "".join(
+            f"{k},{0.05 * k:.3f},{int(k >= n // 2)},{cond[k]},{y[k]:.4f},{pred[k]:.4f}\n" for k in range(n)))
+    (ol / "stamp.json").write_text(json.dumps({"aps": "fp-of-aps"}))  # written before the block bootstrap
+    rewrite_report(cfg)
+    with open(ol / "metrics.csv") as fh:
+        rows = {(r["policy"], r["condition"]): r for r in csv.DictReader(fh)}
+    with open(ol / "predictions_aps.csv") as fh:
+        aps = list(csv.DictReader(fh))
+    err = np.array([float(r["predicted_deg"]) - float(r["steering_deg"]) for r in aps])
+    assert float(rows[("aps", "all")]["rmse_deg"]) == pytest.approx(np.sqrt(np.mean(err**2)), abs=1e-4)
+    assert rows[("aps", "night")]["n"] == "100"
+    stamp = json.loads((ol / "stamp.json").read_text())
+    assert stamp["intervals"] == INTERVALS and stamp["aps"] == "fp-of-aps" and "metrics" in stamp
+    before = (ol / "metrics.csv").read_text()
+    rewrite_report(cfg)  # current now: not redone
+    assert (ol / "metrics.csv").read_text() == before

@@ -22,7 +22,7 @@ from gefu_sim.data.protocol import TEST, ProtocolConfig
 from gefu_sim.data.reader import detect_format, open_h5
 from gefu_sim.data.sequences import cache_segments, sequence_rows
 from gefu_sim.errors import UserError
-from gefu_sim.evaluation.metrics import bootstrap
+from gefu_sim.evaluation.metrics import BLOCK_S, bootstrap
 from gefu_sim.policies.base import seed_name
 from gefu_sim.policies.gefu_model import GefuModel
 from gefu_sim.policies.specs import PolicySpec
@@ -150,11 +150,10 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
                     *([] if gate is None else ["gate_aps"])],
                    [[int(i), f"{cache.t_s[i]:.3f}", int(cache.recording[i]), cache.conditions[cache.condition[i]],
                      f"{y[k]:.4f}", f"{pred[k]:.4f}", *gate_cells[k]] for k, i in enumerate(idx)])
-        groups = {"all": np.ones(len(idx), bool)}
-        groups.update({c: cache.condition[idx] == j for j, c in enumerate(cache.conditions)})
-        results[name] = {g: {**bootstrap(y[m], pred[m], n_boot=n_boot), "n": int(m.sum())}
-                         for g, m in groups.items() if m.sum() > 1}
-    _write_metrics(out, results, models)
+        condition = np.array(cache.conditions, dtype=object)[cache.condition[idx]]
+        results[name] = score(y, pred, cache.recording[idx], condition, cache.protocol.window_ms, n_boot)
+    _write_metrics(out, results, {name: (spec.strategy, spec.model, model.meta.get("backbone", ""))
+                                  for name, (spec, model) in models.items()})
     from gefu_sim.evaluation.figures import figure_gallery, figure_sequence
 
     figure_sequence(out, cache)
@@ -162,19 +161,48 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
     return {"out": str(out), "cache": str(cache_path), "results": results}
 
 
-def _write_metrics(out: Path, results: dict, models: dict) -> None:
-    """metrics.csv (merged with earlier policies on the same data) and table_ii.md."""
+def score(y: np.ndarray, pred: np.ndarray, recording: np.ndarray, condition: np.ndarray, window_ms: float,
+          n_boot: int = 1000) -> dict[str, dict]:
+    """{group: {metric: (value, lo, hi), "n"}} over all samples ("all") and each condition. y,
+    pred: (N,) degrees in time order within each recording; recording, condition: (N,) labels of
+    each sample. Intervals: metrics.bootstrap with BLOCK_S blocks of consecutive windows."""
+    block = max(1, round(BLOCK_S * 1000 / window_ms))
+    groups = {"all": np.ones(len(y), bool)} | {str(c): condition == c for c in dict.fromkeys(condition)}
+    return {g: {**bootstrap(y[m], pred[m], n_boot=n_boot, block=block, groups=recording[m]), "n": int(m.sum())}
+            for g, m in groups.items() if m.sum() > 1}
+
+
+def rescore(out: Path, window_ms: float, n_boot: int = 1000) -> Path:
+    """metrics.csv and table_ii.md of `out` again from its predictions_<policy>.csv (the per-sample
+    predictions evaluate_offline stored), with today's intervals: for a change of the statistics,
+    no model is run. Returns metrics.csv."""
+    with open(out / "metrics.csv") as fh:
+        info = {r["policy"]: (r["strategy"], r["model"], r.get("backbone", "")) for r in csv.DictReader(fh)}
+    results = {}
+    for name in info:
+        with open(out / f"predictions_{name}.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        y, pred = (np.array([float(r[k]) for r in rows]) for k in ("steering_deg", "predicted_deg"))
+        results[name] = score(y, pred, np.array([int(r["recording"]) for r in rows]),
+                              np.array([r["condition"] for r in rows], dtype=object), window_ms, n_boot)
+    _write_metrics(out, results, info, merge=False)
+    return out / "metrics.csv"
+
+
+def _write_metrics(out: Path, results: dict, info: dict[str, tuple[str, str, str]], merge: bool = True) -> None:
+    """metrics.csv (merged with earlier policies on the same data unless not `merge`) and
+    table_ii.md; info: policy → (strategy, model, backbone)."""
     path = out / "metrics.csv"
     rows = {}
-    if path.exists():
+    if path.exists() and merge:
         with open(path) as fh:
             for r in csv.DictReader(fh):
                 rows[(r["policy"], r["condition"])] = r
     for name, groups in results.items():
-        spec = models[name][0]
+        strategy, model, backbone = info[name]
         for g, m in groups.items():
-            rows[(name, g)] = {"policy": name, "strategy": spec.strategy, "model": spec.model,
-                               "backbone": models[name][1].meta.get("backbone", ""), "condition": g, "n": m["n"],
+            rows[(name, g)] = {"policy": name, "strategy": strategy, "model": model, "backbone": backbone,
+                               "condition": g, "n": m["n"],
                                **{f"{k}{suffix}": f"{v[i]:.4f}" for k, v in m.items() if k != "n"
                                   for i, suffix in ((0, ""), (1, "_lo"), (2, "_hi"))}}
     header = ["policy", "strategy", "model", "backbone", "condition", "n", "rmse_deg", "rmse_deg_lo", "rmse_deg_hi",

@@ -81,6 +81,7 @@ def open_loop(cfg: SweepConfig, data_dir: Path, out_dir: Path, progress: bool = 
     from gefu_sim.data.cache import Cache, build_cache, fingerprint
     from gefu_sim.data.collect import record_scenario
     from gefu_sim.data.protocol import ProtocolConfig
+    from gefu_sim.evaluation.metrics import INTERVALS
     from gefu_sim.evaluation.open_loop import evaluate_offline
     from gefu_sim.pipeline import policy_fingerprint, recording_is_current
     from gefu_sim.policies.gefu_model import GefuModel
@@ -113,7 +114,8 @@ def open_loop(cfg: SweepConfig, data_dir: Path, out_dir: Path, progress: bool = 
     if not current:
         build_cache(paths, cache_path, cfg_protocol, progress=progress, scaling=scaling)
     metrics_dir = out_dir / cache_path.stem
-    stamp = {s.name: policy_fingerprint(s, cfg.profile) for s in specs} | {"cache": Cache(cache_path).fingerprint}
+    stamp = {s.name: policy_fingerprint(s, cfg.profile) for s in specs} | {"cache": Cache(cache_path).fingerprint,
+                                                                            "intervals": INTERVALS}
     stamp_path = metrics_dir / "stamp.json"
     if (metrics_dir / "metrics.csv").exists() and stamp_path.exists() and json.loads(stamp_path.read_text()) == stamp:
         return metrics_dir
