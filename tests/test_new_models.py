@@ -119,9 +119,28 @@ def test_sequences_never_cross_a_recording_or_split_boundary(tiny_cache):
         assert np.all(seg[rows] == seg[i])
     # a hand-made stretch: a recording change and a train→test change both start a new segment
     ids = segment_ids(np.array([0, 0, 0, 1, 1, 1]), np.array([TRAIN, TRAIN, TEST, TRAIN, TRAIN, TRAIN]),
-                      np.array([0.05, 0.10, 0.15, 0.05, 0.10, 0.15]), 0.05, 60.0, 40.0)
+                      np.array([0.05, 0.10, 0.15, 0.05, 0.10, 0.15]), 0.05, np.zeros(6, bool))
     assert ids.tolist() == [0, 0, 1, 2, 2, 2]
     assert sequence_rows(ids, 2, 3).tolist() == [2, 2, 2] and sequence_rows(ids, 5, 4).tolist() == [3, 3, 4, 5]
+
+
+def test_sequences_are_cut_where_training_validates():
+    """A minute recorded wholly for training validates from 48 s (the last 20 % of its stretch):
+    the segments break there, not at the protocol-split recordings' 32 s, so a validation
+    sample's older frames are never training samples."""
+    from types import SimpleNamespace
+
+    from gefu_sim.data.protocol import ProtocolConfig
+    from gefu_sim.models.train import validation_mask
+
+    t = np.round(np.arange(1, 1201) * 0.05, 2)  # 0.05 … 60 s
+    cache = SimpleNamespace(protocol=ProtocolConfig(), t_s=t, recording=np.zeros(len(t), int),
+                            split=np.full(len(t), TRAIN))
+    seg = cache_segments(cache)
+    val = validation_mask(cache, np.arange(len(t)))
+    assert t[np.flatnonzero(np.diff(seg)) + 1].tolist() == [48.0] == [t[val][0]]
+    first_val = int(np.flatnonzero(val)[0])
+    assert val[sequence_rows(seg, first_val + 1, 4)].all()  # its history stays in validation
 
 
 def test_a_sequence_item_stacks_its_frames_with_one_augmentation(tiny_cache):

@@ -66,6 +66,25 @@ def test_named_sweeps_load_and_couple_or_fix_only_what_they_say():
     assert noise.values[0] == pytest.approx(0.1) and noise.values[-1] == pytest.approx(10.0)
 
 
+def test_the_speed_sweep_drives_one_road_at_every_speed():
+    """Only the speed changes: the curves, straights and transitions are laid out for one design
+    speed (a road following the speed had 14× tighter curves at 30 km/h than at 150)."""
+    from gefu_sim.env.country_road import road_elements
+    from gefu_sim.env.driving import country_road_config
+
+    def road(sc):
+        c = country_road_config(sc)
+        return road_elements(sc.road.seed, 2000.0, c["design_speed_mps"], c["min_radius_m"])
+
+    speed = load_sweep("speed")
+    roads = [road(sc) for sc in speed.scenarios()]
+    assert all(r == roads[0] for r in roads[1:])
+    assert {country_road_config(sc)["ego_speed"] for sc in speed.scenarios()} == {v / 3.6 for v in speed.values}
+    free = adhoc_sweep("fast", "speed.speed_kmh", (30.0, 150.0), ("aps",))  # without the fixed design speed
+    slow, fast = (road(sc) for sc in free.scenarios())
+    assert max(abs(e.curvature_per_m) for e in slow) > 10 * max(abs(e.curvature_per_m) for e in fast)
+
+
 @pytest.mark.parametrize("args, message", [
     (["--base", "day", "--param", "lighting.ambient", "--values=-1,1"], "ambient = -1.0 is invalid"),
     (["--base", "day", "--param", "lighting.moon", "--values", "1"], "unknown scenario key 'lighting.moon'"),
@@ -75,9 +94,19 @@ def test_named_sweeps_load_and_couple_or_fix_only_what_they_say():
     (["--base", "moon", "--param", "speed.speed_kmh", "--values", "50"], "unknown scenario 'moon'"),
     (["nosuch"], "unknown sweep 'nosuch'"),
     (["--base", "day", "--param", "speed.speed_kmh", "--values", "50", "--policies", "nope"], "nope"),
+    (["--base", "day", "--param", "lighting.ambient", "--values", "0.1234561,0.1234562"], "within 6 significant"),
+    (["--base", "day", "--param", "episode_s", "--values", "5,10"], "a key other than episode_s"),
+    # sweep files: a log range of the wrong types, an open loop shorter than the measured episode
+    (["bad_range.toml"], "log_range must be [from, to, n] with two numbers and an integer n, got ['a', 0.001, 4]"),
+    (["short_open.toml"], "open_loop.seconds = 5.0 is invalid: must be 0 or at least the closed loop's 20 s"),
 ])
 def test_bad_sweep_arguments_are_one_line_and_exit_2(tmp_path, monkeypatch, capsys, args, message):
     monkeypatch.chdir(tmp_path)
+    head = 'description = "t"\nbase = "stop_and_go"\n'
+    (tmp_path / "bad_range.toml").write_text(head + 'param = "lighting.ambient"\nlog_range = ["a", 1e-3, 4]\n')
+    (tmp_path / "short_open.toml").write_text(head + 'param = "speed.stop_s"\nvalues = [0.0, 6.0]\n'
+                                              'x = "standstill_share_pct"\n[closed_loop]\nseconds = 20.0\n'
+                                              '[open_loop]\nseconds = 5.0\n')
     assert main(["sweep", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err

@@ -59,7 +59,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     from gefu_sim.plans import ClosedLoopPlan
     from gefu_sim.sweep.config import SweepOpenLoop, adhoc_sweep, load_sweep, sweep_names
-    from gefu_sim.sweep.run import run_sweep
+    from gefu_sim.sweep.run import run_sweep, sweep_dirs
 
     if args.list:
         for name in sweep_names():
@@ -91,7 +91,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for policy, point in summary["breaking"]["points"].items():
         where = f"breaks at {cfg.param} = {point['value']:g}" if point else "did not break in the range"
         print(f"{policy:10s} {where}")
-    print(f"wrote results/sweeps/{cfg.name}/ (table.md, table.csv, summary.json, {', '.join(summary['plots'])})")
+    out, _ = sweep_dirs(cfg, Path(args.out_dir) if args.out_dir else None)
+    print(f"wrote {out}/ (table.md, table.csv, summary.json, {', '.join(summary['plots'])})")
     return 0
 
 

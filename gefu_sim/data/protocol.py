@@ -55,6 +55,23 @@ class ProtocolConfig:
         return json.dumps(asdict(self))
 
 
+def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
+    """(N,) bool over a cache's rows (arrays (N,) in row order): the training-side rows (TRAIN or
+    DROPPED) that validate — the last 20 % of each training stretch. In a recording split by the
+    protocol a stretch is the first train_s of each sequence_s sequence; in one recorded wholly
+    for training (no test rows) it is the whole sequence, the last one as long as the recording
+    lasts. One rule for training's validation split and the K-frame models' sequences."""
+    t_s, recording = np.asarray(t_s, float), np.asarray(recording)
+    block = np.floor_divide(t_s, cfg.sequence_s)
+    phase = t_s - block * cfg.sequence_s
+    split_by_protocol = np.isin(recording, np.unique(recording[(split == TEST) | (split == SLOW)]))
+    rec_end_s = np.zeros(int(recording.max()) + 1 if len(recording) else 0)
+    np.maximum.at(rec_end_s, recording, t_s)
+    whole_stretch = np.clip(rec_end_s[recording] - block * cfg.sequence_s, 0.0, cfg.sequence_s)
+    stretch = np.where(split_by_protocol, cfg.train_s, whole_stretch)
+    return np.isin(split, (TRAIN, DROPPED)) & (phase >= 0.8 * stretch)
+
+
 def split_codes(t_rel_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
     """TRAIN for the first train_s of every sequence_s sequence of a recording, else TEST."""
     return np.where(np.mod(t_rel_s, cfg.sequence_s) < cfg.train_s, TRAIN, TEST).astype(np.uint8)

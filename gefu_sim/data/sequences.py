@@ -1,7 +1,8 @@
 """Sequences of consecutive windows for models that read several frames (Xu et al.'s FCN-LSTM).
 
 A sequence never crosses a recording, the train/test split, or the training split's validation
-boundary (the last 20 % of each training window, `models.train.validation_mask`'s rule): rows
+boundary (the last 20 % of each training stretch, `data.protocol.validation_rows`, the rule
+training validates on, so a validation sample never reads training frames): rows
 that may share one carry the same *segment* id. The frames of the sample ending at row i are
 rows i−K+1 … i of its segment; near a segment's start the missing older frames repeat the
 segment's first row, as the closed loop does at an episode's start (gefu_sim/policies/base.py).
@@ -13,17 +14,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from gefu_sim.data.protocol import DROPPED, TRAIN
+from gefu_sim.data.protocol import DROPPED, TRAIN, validation_rows
 
 
-def segment_ids(recording: np.ndarray, split: np.ndarray, t_s: np.ndarray, window_s: float, sequence_s: float,
-                train_s: float) -> np.ndarray:
+def segment_ids(recording: np.ndarray, split: np.ndarray, t_s: np.ndarray, window_s: float,
+                validation: np.ndarray) -> np.ndarray:
     """(N,) int64: equal ids mark rows of one contiguous stretch of one recording on one side of
     every boundary. Inputs are the cache's per-row arrays, in its row order (time order within a
-    recording)."""
+    recording); validation: (N,) bool, the rows that validate (data.protocol.validation_rows)."""
     n = len(recording)
     train_side = np.isin(split, (TRAIN, DROPPED))
-    validation = train_side & (np.mod(t_s, sequence_s) >= 0.8 * train_s)
     breaks = np.ones(n, bool)
     if n > 1:
         gap = np.abs(np.diff(t_s) - window_s) > 0.5 * window_s
@@ -45,4 +45,5 @@ def sequence_rows(segments: np.ndarray, i: int, frames: int) -> np.ndarray:
 def cache_segments(cache) -> np.ndarray:
     """segment_ids of a gefu_sim.data.cache.Cache."""
     p = cache.protocol
-    return segment_ids(cache.recording, cache.split, cache.t_s, p.window_ms / 1000.0, p.sequence_s, p.train_s)
+    return segment_ids(cache.recording, cache.split, cache.t_s, p.window_ms / 1000.0,
+                       validation_rows(cache.t_s, cache.recording, cache.split, p))

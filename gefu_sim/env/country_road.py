@@ -270,6 +270,7 @@ class CountryRoadEnv(AbstractEnv):
                 "min_radius_m": MIN_RADIUS_FLOOR_M,
                 "max_radius_m": None,  # None: RADIUS_SPAN × min_radius_m
                 "ego_speed": 20.0,
+                "design_speed_mps": None,  # the speed the road is laid out for; None: ego_speed
                 "vehicles_count": 3,
                 "traffic_speed_range": [11.0, 30.0],
                 "duration": 1e9,
@@ -281,7 +282,7 @@ class CountryRoadEnv(AbstractEnv):
     def _reset(self) -> None:
         cfg = self.config
         net = country_road_network(cfg["road_seed"], cfg["road_length_m"], cfg["lane_width"], cfg["min_radius_m"],
-                                   cfg["max_radius_m"], cfg["ego_speed"])
+                                   cfg["max_radius_m"], cfg["design_speed_mps"] or cfg["ego_speed"])
         self.road = Road(network=net, np_random=self.np_random, record_history=False)
         start = ("n0", "n1", EGO_LANE)
         ego = self.action_type.vehicle_class.make_on_lane(self.road, start, longitudinal=EGO_START_M, speed=cfg["ego_speed"])

@@ -45,6 +45,22 @@ from gefu_sim.sensors.events import EVENT_DTYPE
 STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}
 
 
+
+def country_road_config(sc: Scenario) -> dict:
+    """CountryRoadEnv's road and traffic settings for a scenario: the road laid out for its
+    design speed (the top speed unless `road.design_speed_kmh` is set), long enough for the
+    episode at the top speed."""
+    design_mps = sc.road.design_speed_kmh / 3.6 if sc.road.design_speed_kmh > 0 else sc.speed.max_speed_mps
+    return {
+        "lane_width": sc.road.lane_width_m,
+        "ego_speed": sc.speed.max_speed_mps,
+        "design_speed_mps": design_mps,
+        "min_radius_m": max(50.0, design_mps**2 / sc.road.max_lateral_accel_mps2),
+        "road_length_m": sc.speed.max_speed_mps * sc.episode_s + 600.0,
+        "vehicles_count": sc.traffic.vehicles,
+        "traffic_speed_range": [sc.traffic.speed_kmh_min / 3.6, sc.traffic.speed_kmh_max / 3.6],
+    }
+
 class GefuDrivingEnv(gym.Env):
     """Lane keeping on a highway-env road with APS + DVS observations.
 
@@ -121,16 +137,7 @@ class GefuDrivingEnv(gym.Env):
                                         "terminate_off_road": True})
         if self.task == "lane_keeping":
             return LaneKeepingEnv(config={**common, "action": {**action, "dynamical": True}})
-        return CountryRoadEnv(config={
-            **common,
-            "action": action,
-            "lane_width": sc.road.lane_width_m,
-            "ego_speed": sc.speed.max_speed_mps,
-            "min_radius_m": max(50.0, sc.speed.max_speed_mps**2 / sc.road.max_lateral_accel_mps2),
-            "road_length_m": sc.speed.max_speed_mps * sc.episode_s + 600.0,
-            "vehicles_count": sc.traffic.vehicles,
-            "traffic_speed_range": [sc.traffic.speed_kmh_min / 3.6, sc.traffic.speed_kmh_max / 3.6],
-        })
+        return CountryRoadEnv(config={**common, "action": action, **country_road_config(sc)})
 
     def _episode_seeds(self) -> dict[str, int]:
         seq = np.random.SeedSequence([int(self.np_random.integers(2**31)), self.scenario.road.seed])

@@ -94,10 +94,15 @@ class RoadConfig:
     seed: int = 0
     lane_width_m: float = 3.5
     tunnels: tuple = ()  # ((start_m, length_m), ...)
-    max_lateral_accel_mps2: float = 2.5  # curve radii span v²/a_lat to 2.5× that, v the profile's top speed
+    max_lateral_accel_mps2: float = 2.5  # curve radii span v²/a_lat to 2.5× that, v the design speed
+    # the speed the road is laid out for (curve radii, straight and transition lengths); 0: the
+    # speed profile's top speed. A speed sweep fixes it, so every value drives the same road.
+    design_speed_kmh: float = 0.0
 
     def __post_init__(self) -> None:
         require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
+        require(self.design_speed_kmh == 0 or 10 <= self.design_speed_kmh <= 250, "design_speed_kmh",
+                self.design_speed_kmh, "0 (the top speed) or in [10, 250] km/h")
         require(2.5 <= self.lane_width_m <= 6.0, "lane_width_m", self.lane_width_m, "in [2.5, 6]")
         require(0.5 <= self.max_lateral_accel_mps2 <= 8, "max_lateral_accel_mps2", self.max_lateral_accel_mps2, "in [0.5, 8]")
         for t in self.tunnels:

@@ -36,7 +36,7 @@ from tqdm import tqdm
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.data.cache import Cache, open_with
 from gefu_sim.data.ddd17_format import DVS_SHAPE
-from gefu_sim.data.protocol import SLOW, TEST, TRAIN, AugmentConfig
+from gefu_sim.data.protocol import TRAIN, AugmentConfig, validation_rows
 from gefu_sim.data.reader import DataError
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.machine import cpu_has_bf16_matmul
@@ -78,19 +78,8 @@ VALIDATION = "last 20% of each training stretch (v2)"
 
 def validation_mask(cache: Cache, idx: np.ndarray) -> np.ndarray:
     """(len(idx),) bool: the training samples `idx` that validate — the last 20 % of each
-    training stretch. In a recording split by the protocol a stretch is the first train_s of
-    each sequence_s sequence; in one recorded wholly for training (no test samples) it is the
-    whole sequence, the last one as long as the recording lasts."""
-    p = cache.protocol
-    t_s, rec = cache.t_s[idx], cache.recording[idx]
-    block = np.floor_divide(t_s, p.sequence_s)
-    phase = t_s - block * p.sequence_s
-    split_by_protocol = np.isin(rec, np.unique(cache.recording[(cache.split == TEST) | (cache.split == SLOW)]))
-    rec_end_s = np.zeros(int(cache.recording.max()) + 1)
-    np.maximum.at(rec_end_s, cache.recording, cache.t_s)
-    whole_stretch = np.clip(rec_end_s[rec] - block * p.sequence_s, 0.0, p.sequence_s)
-    stretch = np.where(split_by_protocol, p.train_s, whole_stretch)
-    val = phase >= 0.8 * stretch
+    training stretch (data.protocol.validation_rows, the rule the K-frame sequences are cut at)."""
+    val = validation_rows(cache.t_s, cache.recording, cache.split, cache.protocol)[idx]
     if not val.any() or val.all():  # tiny caches: fall back to the last 10 % in time
         val = np.zeros(len(idx), bool)
         val[int(0.9 * len(idx)):] = True

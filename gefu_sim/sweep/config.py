@@ -91,12 +91,22 @@ class SweepConfig:
             require(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v), "values",
                     list(self.values), "finite numbers")
         require(len(set(self.values)) == len(self.values), "values", list(self.values), "a list without repeats")
+        # each value names its scenario and store rows by {value:g}: two that print alike would share them
+        require(len({f"{v:g}" for v in self.values}) == len(self.values), "values", list(self.values),
+                "values that differ within 6 significant digits (they name the scenarios)")
         require(self.x == "value" or self.x in X_MEASURES, "x", self.x, f"value or one of {', '.join(X_MEASURES)}")
         require(not self.log_x or all(v > 0 for v in self.values), "log_x", self.log_x, "false unless every value is > 0")
         require(len(self.policies) > 0 and len(set(self.policies)) == len(self.policies), "policies",
                 list(self.policies), "a non-empty list without repeats")
         require(self.param not in self.couple and self.param not in dict(self.fixed), "param", self.param,
                 "not also in couple or set")
+        require("episode_s" not in (self.param, *self.couple, *dict(self.fixed)), "param", self.param,
+                "a key other than episode_s: [closed_loop] seconds sets every episode's length")
+        # a measure of the derived scenario (the standstill share) is read over the closed loop's
+        # seconds: an open-loop drive shorter than that would miss what the values change
+        require(self.x == "value" or self.open_loop.seconds == 0 or self.open_loop.seconds >= self.closed_loop.seconds,
+                "open_loop.seconds", self.open_loop.seconds,
+                f"0 or at least the closed loop's {self.closed_loop.seconds:g} s when x is {self.x}")
 
     @property
     def all_policies(self) -> tuple[str, ...]:
@@ -174,9 +184,11 @@ def load_sweep(name_or_path: str | Path, **overrides) -> SweepConfig:
         if "values" in table:
             raise ConfigError(f"{shown}: give values or log_range, not both")
         lr = table.pop("log_range")
-        if not (isinstance(lr, list) and len(lr) == 3):
-            raise ConfigError(f"{shown}: log_range must be [from, to, n], got {lr!r}")
-        table["values"] = log_range(float(lr[0]), float(lr[1]), int(lr[2]))
+        real = lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool)  # noqa: E731
+        if not (isinstance(lr, list) and len(lr) == 3 and real(lr[0]) and real(lr[1])
+                and isinstance(lr[2], int) and not isinstance(lr[2], bool)):
+            raise ConfigError(f"{shown}: log_range must be [from, to, n] with two numbers and an integer n, got {lr!r}")
+        table["values"] = log_range(float(lr[0]), float(lr[1]), lr[2])
     for key in ("values", "policies", "couple"):
         if key in table:
             if not isinstance(table[key], list | tuple):
