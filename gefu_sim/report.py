@@ -525,6 +525,10 @@ def _sweeps(summaries: list[dict] | None, results: dict | None = None, sweeps_di
              f"{wins} (sweep, model, metric) combinations" + (" — at this size none is shown." if not wins else "."), ""]
     for summary in summaries:
         stale = stale_sweep_policies(summary, results, sweeps_dir) if results and sweeps_dir else []
+        if summary.get("definition_changed"):
+            lines += [f"*The `{summary['sweep']}` sweep was driven under an earlier definition "
+                      f"({', '.join(summary['definition_changed'])} differ from `sweeps/{summary['sweep']}.toml` now); "
+                      "`gefu-sim reproduce` redrives it.*", ""]
         if stale:
             lines += [f"*In the `{summary['sweep']}` sweep, the episodes of {', '.join(stale)} were driven with earlier "
                       "checkpoints than the tables above (their policy fingerprints differ); `gefu-sim reproduce` "

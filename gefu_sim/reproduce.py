@@ -382,7 +382,7 @@ def _restated_sweep(study: StudyConfig, name: str, fix: str) -> dict:
     today's rule, from the per-episode rows of its stored closed-loop results."""
     from gefu_sim.errors import UserError
     from gefu_sim.study import study_sweep
-    from gefu_sim.sweep.results import sweep_verdicts
+    from gefu_sim.sweep.results import definition, sweep_verdicts
 
     folder = results_dir() / "sweeps" / name
     summary = _cached_json(folder / "summary.json")
@@ -390,4 +390,6 @@ def _restated_sweep(study: StudyConfig, name: str, fix: str) -> dict:
         raise UserError(f"{folder / 'summary.json'}: sweep {name} has no stored summary; {fix}")
     cfg = study_sweep(study, name)
     closed = {p: r for p in cfg.all_policies if (r := _cached_json(folder / "closed_loop" / f"{p}.json")) is not None}
-    return {**summary, **sweep_verdicts(cfg, closed)}
+    today = definition(cfg)
+    changed = [k for k, v in today.items() if summary.get(k) != v]  # the sweep file changed since it was driven
+    return {**summary, **sweep_verdicts(cfg, closed), "definition_changed": changed}

@@ -245,7 +245,12 @@ def test_a_sweep_driven_with_earlier_checkpoints_is_marked_in_the_report(study):
     (driven / "aps.json").write_text(json.dumps({"policy_fp": "fp-aps"}))  # redriven: no mark
     text = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick",
                         clock.stages, "test machine", root, ["abc123"], sweeps=[summary]).read_text()
-    assert "earlier checkpoints" not in text
+    assert "earlier checkpoints" not in text and "earlier definition" not in text
+    summary["definition_changed"] = ["set", "open_loop_seconds"]  # the sweep file changed since (gefu-sim report)
+    text = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick",
+                        clock.stages, "test machine", root, ["abc123"], sweeps=[summary]).read_text()
+    assert ("*The `speed` sweep was driven under an earlier definition (set, open_loop_seconds differ from "
+            "`sweeps/speed.toml` now); `gefu-sim reproduce` redrives it.*") in text
 
 
 def test_the_open_loop_section_shows_the_spread_over_training_seeds(study):

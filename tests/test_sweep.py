@@ -133,6 +133,9 @@ def test_a_sweep_runs_end_to_end_and_its_table_holds_the_stores_numbers(tmp_path
             assert f"| {value:g} | {policy} | 2 | {row['mean_abs_offset_m']['mean']:.3f}" in (out / "table.md").read_text()
     # zero steering is not the expert: it falls below it by more than the margin, or never breaks
     assert set(summary["breaking"]["points"]) == {"straight"}
+    from gefu_sim.sweep.results import definition
+
+    assert {k: summary[k] for k in definition(cfg)} == definition(cfg)  # what the report compares a sweep file with
     again = run_sweep(cfg, n_envs=1, progress=False)  # resumes from the store: nothing to drive
     assert again["rows"] == summary["rows"]
 

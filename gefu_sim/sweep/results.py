@@ -137,6 +137,15 @@ def fusion_wins(cfg: SweepConfig, closed: dict[str, dict]) -> tuple[dict[str, di
     return wins, undecided
 
 
+def definition(cfg: SweepConfig) -> dict:
+    """What a sweep drove, as its summary.json records it (JSON values): a stored summary whose
+    definition differs from today's sweep file was driven under another definition."""
+    return json.loads(json.dumps({
+        "base": cfg.base, "param": cfg.param, "values": list(cfg.values), "couple": list(cfg.couple),
+        "set": dict(cfg.fixed), "episodes": cfg.closed_loop.episodes, "seconds": cfg.closed_loop.seconds,
+        "seed": cfg.closed_loop.seed, "open_loop_seconds": cfg.open_loop.seconds}))
+
+
 def sweep_verdicts(cfg: SweepConfig, closed: dict[str, dict]) -> dict:
     """The summary's decided parts, from the per-episode rows alone (so a report can restate
     them from a sweep's stored closed-loop results): breaking points and fusion wins."""
@@ -233,10 +242,8 @@ def write_results(cfg: SweepConfig, closed: dict[str, dict], open_dir: Path | No
         if any(math.isfinite(r[metric]["mean"]) for r in rows):
             plot_metric(cfg, rows, metric, out / f"{metric}.png")
             plots.append(f"{metric}.png")
-    summary = {"sweep": cfg.name, "description": cfg.description, "base": cfg.base, "param": cfg.param,
-               "values": list(cfg.values), "x": cfg.x, "x_label": cfg.axis_label, "log_x": cfg.log_x,
-               "couple": list(cfg.couple), "set": dict(cfg.fixed), "policies": list(cfg.all_policies),
-               "episodes": cfg.closed_loop.episodes, "seconds": cfg.closed_loop.seconds, "seed": cfg.closed_loop.seed,
-               "open_loop_seconds": cfg.open_loop.seconds, **sweep_verdicts(cfg, closed), "plots": plots, "rows": rows}
+    summary = {"sweep": cfg.name, "description": cfg.description, **definition(cfg), "x": cfg.x,
+               "x_label": cfg.axis_label, "log_x": cfg.log_x, "policies": list(cfg.all_policies),
+               **sweep_verdicts(cfg, closed), "plots": plots, "rows": rows}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, default=float))
     return summary
