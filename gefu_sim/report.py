@@ -527,7 +527,9 @@ def _sweeps(summaries: list[dict] | None, results: dict | None = None, sweeps_di
         stale = stale_sweep_policies(summary, results, sweeps_dir) if results and sweeps_dir else []
         if summary.get("definition_changed"):
             lines += [f"*The `{summary['sweep']}` sweep was driven under an earlier definition "
-                      f"({', '.join(summary['definition_changed'])} differ from `sweeps/{summary['sweep']}.toml` now); "
+                      f"({', '.join(summary['definition_changed'])} "
+                      f"{'differs' if len(summary['definition_changed']) == 1 else 'differ'} from "
+                      f"`sweeps/{summary['sweep']}.toml` now); "
                       "`gefu-sim reproduce` redrives it.*", ""]
         if stale:
             lines += [f"*In the `{summary['sweep']}` sweep, the episodes of {', '.join(stale)} were driven with earlier "
