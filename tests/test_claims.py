@@ -165,6 +165,18 @@ def test_corrupted_entries_are_rejected_in_one_line(claims, change, message):
     assert "\n" not in text and text.startswith(f"claims: claims[0] ({claims['claims'][0]['id']})")
 
 
+def test_a_minimum_detectable_difference_that_is_not_the_power_solution_is_rejected():
+    noisy = {p: [{"scenario": "day", "seed": s, "mean_abs_offset_m": 0.2 + 0.1 * np.sin(3 * s + (p == "aps"))}
+                 for s in range(100, 105)] for p in ("cmb", "aps")}
+    spec = ClaimSpec("n", "cmb beats aps by day", "day", "mean_abs_offset_m", "cmb", "aps", ("better",))
+    out = build_claims(noisy, [spec])
+    assert out["claims"][0]["verdict"] == "inconclusive"
+    validate_claims(out)
+    out["claims"][0]["min_detectable"] *= 2
+    with pytest.raises(ValueError, match="is not the power solution for sd"):
+        validate_claims(out)
+
+
 def test_structural_faults_are_rejected(claims):
     missing = copy.deepcopy(claims)
     del missing["claims"][1]["margin"]

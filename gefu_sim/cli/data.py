@@ -79,7 +79,7 @@ def add_parsers(sub) -> None:
     b = dsub.add_parser("build", help="recordings (raw or export, files or folders) -> training cache")
     b.add_argument("sources", nargs="+")
     b.add_argument("--window", default="50ms", help="event window, e.g. 10ms, 25ms, 50ms, 100ms, 200ms")
-    b.add_argument("--lookahead-ms", type=number(float, 0, 10_000, unit="ms"), default=0.0,
+    b.add_argument("--lookahead-ms", type=number(float, 0, 5000, unit="ms"), default=0.0,
                    help="label look-ahead (Maqueda et al. use ~300 ms)")
     b.add_argument("--crop", type=number(int, 1, min(DVS_SHAPE)), default=200,
                    help=f"centre crop side in pixels (at most the sensor's height, {min(DVS_SHAPE)})")

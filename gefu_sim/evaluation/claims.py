@@ -27,6 +27,7 @@ from gefu_sim.evaluation.verdicts import (
     aggregate_iqm,
     mean_over_training_seeds,
     metric_rule,
+    min_detectable_difference,
     pair_rows,
     paired_differences,
     probability_of_improvement,
@@ -270,6 +271,11 @@ def _check_entry(e, where_: str) -> None:
         fail(f"min_detectable must be null for a {e['verdict']} verdict")
     if e["verdict"] == "inconclusive" and (mdd is None or not math.isfinite(mdd) or mdd < 0) and e["n_pairs"] >= 2:
         fail(f"an inconclusive verdict over {e['n_pairs']} pairs needs a finite min_detectable ≥ 0, got {mdd!r}")
+    if e["verdict"] == "inconclusive" and e["n_pairs"] >= 2 and e["sd"] > 0:
+        expected_mdd = min_detectable_difference(e["sd"], e["n_pairs"])
+        if not math.isclose(mdd, expected_mdd, rel_tol=1e-6):
+            fail(f"min_detectable = {mdd} is not the power solution for sd {e['sd']} over {e['n_pairs']} pairs "
+                 f"({expected_mdd})")
     # The verdict must follow from the numbers under the one rule that made it (n = 0 skips the power solve).
     label = verdict(PairedDifference(e["difference"], e["ci_low"], e["ci_high"], math.nan, math.nan, 0, math.nan),
                     e["margin"], e["higher_is_better"]).label
