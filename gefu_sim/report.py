@@ -22,7 +22,7 @@ from gefu_sim.evaluation.claims import HOLDS, POOLED, POOLED_PAIRS
 from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
 from gefu_sim.evaluation.closed_loop_metrics import INTERVENTION_PENALTY_S
 from gefu_sim.evaluation.open_loop import write_table_ii
-from gefu_sim.evaluation.verdicts import metric_rule
+from gefu_sim.evaluation.verdicts import metric_rule, sign_test_min_pairs
 from gefu_sim.models.checkpoint import git_commit
 from gefu_sim.models.profiles import get_profile
 from gefu_sim.policies.base import seed_name
@@ -386,7 +386,7 @@ def _cmb_vs_dbl_closed_loop(index: dict) -> str:
     parts = [f"{metric_rule(m).label} CMB − DBL = {_cell(e)}, {e['n_pairs']} pairs, the claim {HOLDS[e['holds']]}"
              for m in ("mean_abs_offset_m", "autonomy_pct") if (e := index.get(("cmb", "dbl", POOLED, m)))]
     return ("Closed loop, paired over all conditions: " + "; ".join(parts) + "." if parts
-            else "Closed loop: not tested (no paired CMB and DBL episodes).")
+            else "Closed loop: not decided (claims.json's `skipped` gives the reason).")
 
 
 def _across_models(study: StudyConfig, ol, results) -> str:
@@ -466,7 +466,8 @@ def _sweep_lines(summary: dict) -> list[str]:
         n = len(undecided.get(p, []))
         return p.upper() + (f" (no interval at {n} of {len(values)} values)" if n else "")
 
-    below = f"{brk['metric']} more than {brk['margin']:g} below the expert's" + (
+    worse = "below" if metric_rule(brk["metric"]).higher_is_better else "above"
+    below = f"{brk['metric']} more than {brk['margin']:g} {worse} the expert's" + (
         " on paired episodes" if brk.get("rule") == "paired vs expert" else " interval")
     if broken:
         first, point = broken[0]
@@ -477,10 +478,14 @@ def _sweep_lines(summary: dict) -> list[str]:
     else:
         lines.append(f"- No model was shown to break in the range ({below}): {', '.join(held(p) for p in intact)}.")
     floor = brk["points"].get("straight")
-    floor_text = (f"falls below the expert from {floor['value']:g} on." if floor else
-                  f"is not shown to fall below the expert: no interval at {len(undecided['straight'])} of {len(values)} "
-                  "values (too few episodes, or all alike over fewer than 6)." if undecided.get("straight") else
-                  "never falls below the expert here: these episodes cannot separate driving from not steering.")
+    if floor:
+        floor_text = f"falls below the expert from {floor['value']:g} on."
+    elif undecided.get("straight"):
+        floor_text = (f"is not shown to fall below the expert: no interval at {len(undecided['straight'])} of "
+                      f"{len(values)} values (too few episodes, or all alike over fewer than {sign_test_min_pairs()}).")
+    else:
+        floor_text = "never falls below the expert here: these episodes cannot separate driving from not steering."
+
     lines.append("- Zero steering (the floor) " + floor_text)
     for fusion, by_metric in summary["fusion_better_than_both"].items():
         parts = [f"{metric_rule(m).label} at {_values_text(v)}" for m, v in by_metric.items() if v]
@@ -520,7 +525,8 @@ def _sweeps(summaries: list[dict] | None, results: dict | None = None, sweeps_di
              "(`gefu-sim sweep`, gefu_sim/sweep/). A model *breaks* at the first value where its paired difference to "
              "the expert on the breaking metric (same seeds) lies wholly beyond the margin on the worse side; fusion is "
              "*better than both* single sensors where its paired differences to APS and to DVS both exclude 0 in its "
-             "favour. A value whose pairs give no interval (fewer than 2, or all alike over fewer than 6) decides "
+             "favour. A value whose pairs give no interval (fewer than 2, or all alike over fewer than "
+             f"{sign_test_min_pairs()}) decides "
              f"neither. Over the {len(summaries)} sweeps, fusion is better than both single sensors on "
              f"{wins} (sweep, model, metric) combinations" + (" — at this size none is shown." if not wins else "."), ""]
     for summary in summaries:
@@ -598,7 +604,7 @@ def _skipped_claims(claims: dict) -> str:
     alike = sum("no spread" in r for r in reasons)
     return (f" {len(reasons)} more could not be decided and are listed under `skipped` in claims.json with the reason"
             + (f"; {alike} of them because every pair differed by the same amount over too few pairs for an interval "
-               "(the sign test needs 6)" if alike else "") + ".")
+               f"(the sign test needs {sign_test_min_pairs()})" if alike else "") + ".")
 
 
 def write_report(study: StudyConfig, cache_path: Path, open_dir: Path, results: dict, seconds_taken: float,

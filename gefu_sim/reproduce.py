@@ -93,7 +93,7 @@ def stage_commits(study: StudyConfig, clock: StageClock) -> list[str]:
 
 
 def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None:
-    from gefu_sim.models.train import VALIDATION, train_policy
+    from gefu_sim.models.train import SEQUENCES, VALIDATION, train_policy
     from gefu_sim.policies.sb3_train import train_baseline
 
     profile_name = study.profile
@@ -103,10 +103,12 @@ def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None
         for seed in study.seeds_of(name):
             path = spec.checkpoint_path(profile_name, training_seed=seed)
             label = seed_name(name, seed)
-            # The study also retrains when the profile's definition or the validation rule changed since.
+            # The study also retrains when the profile's definition, the validation rule or (for a
+            # K-frame model) the sequence rule changed since.
             meta = read_meta(path) if path.exists() else {}
+            sequences_ok = spec.sequence_frames == 1 or meta.get("sequences") == SEQUENCES
             if meta and checkpoint_staleness(spec, profile_name, seed) is None and meta.get("seed") == seed \
-                    and meta.get("profile") == profile.to_dict() and meta.get("validation") == VALIDATION:
+                    and meta.get("profile") == profile.to_dict() and meta.get("validation") == VALIDATION and sequences_ok:
                 _log(f"train {label}: up to date ({path.name})")
                 continue
             _log(f"train {label} ({profile_name}, seed {seed})")
@@ -124,12 +126,11 @@ def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None
 
 
 def open_loop_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> Path:
+    from gefu_sim.evaluation.metrics import INTERVALS
     from gefu_sim.evaluation.open_loop import evaluate_offline
 
     profile_name = study.profile
     out = results_dir() / "open_loop" / cache_path.stem
-    from gefu_sim.evaluation.metrics import INTERVALS
-
     stamp = {seed_name(n, k): policy_fingerprint(load_policy_spec(n), profile_name, k)
              for n in study.models for k in study.seeds_of(n)} | {"intervals": INTERVALS}
     stamp_path, metrics = out / "stamp.json", out / "metrics.csv"
@@ -295,101 +296,3 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
                         labels=labels, sweeps=sweeps)
     _log(f"wrote {path}")
     return path
-
-
-def stored_closed_loop(study: StudyConfig) -> dict[str, dict]:
-    """Every policy's and training seed's closed-loop result as the study's last run stored it
-    (results/closed_loop/<policy>.json). A missing one, or one driven over other episodes than
-    the study names, is a UserError naming the fix: only `reproduce` drives."""
-    from gefu_sim.errors import UserError
-
-    plan, out = study.closed_loop, results_dir() / "closed_loop"
-    fix = f"run `gefu-sim reproduce --study {study.name}`, which drives what is missing"
-    results = {}
-    for name in study.policies:
-        for seed in study.seeds_of(name):
-            label = seed_name(name, seed)
-            path = out / f"{label}.json"
-            stored = _cached_json(path)
-            if stored is None:
-                raise UserError(f"{path}: no stored closed-loop result of {label}; {fix}")
-            driven = (stored.get("episodes"), stored.get("seed"), stored.get("seconds"),
-                      sorted(stored.get("scenarios", {})))
-            wanted = (plan.episodes, plan.seed, plan.seconds, sorted(study.scenarios))
-            if driven != wanted:
-                raise UserError(f"{path}: driven as (episodes, seed, seconds, conditions) = {driven}, the study "
-                                f"{study.name} asks {wanted}; {fix}")
-            results[label] = stored
-    return results
-
-
-def rewrite_report(study: StudyConfig | str = "quick") -> Path:
-    """results/claims.json and results/README.md again from what the study stored — the
-    closed-loop results, the open-loop metrics, the sensor table, the sweeps' summaries and the
-    stage clock — with today's statistics and report code; nothing is trained or driven. The data
-    cache (the report describes it) is built first where it is missing, as `reproduce` would."""
-    from gefu_sim.data.cache import Cache
-    from gefu_sim.errors import UserError
-    from gefu_sim.report import write_report
-
-    study = load_study(study) if isinstance(study, str) else study
-    results = results_dir()
-    fix = f"run `gefu-sim reproduce --study {study.name}`"
-    closed = stored_closed_loop(study)  # the cheap checks first: a missing result fails before any recording
-    sensors = _cached_json(results / "sensors.json")
-    if sensors is None or sensors.get("stamp", {}).get("conditions") != list(study.conditions):
-        raise UserError(f"{results / 'sensors.json'}: no stored sensor table of the study's conditions; {fix}")
-    sweeps = [_restated_sweep(study, name, fix) for name in study.sweeps]
-    clock = StageClock(results / "timings.json", study.name)
-    if not clock.stages:
-        raise UserError(f"{clock.path}: no stage times of the study {study.name}; {fix}")
-    if not sim_cache_is_current(study.profile):
-        _log(f"data ({study.profile}): record and build the cache the report describes")
-    cache_path = sim_cache(study.profile)
-    open_dir = results / "open_loop" / cache_path.stem
-    if not (open_dir / "metrics.csv").exists():
-        raise UserError(f"{open_dir / 'metrics.csv'}: no stored open-loop metrics; {fix}")
-    _rescore_open_loop(open_dir, Cache(cache_path).protocol.window_ms)
-    claims = study_claims(study, closed)
-    path = write_report(study, cache_path, open_dir, closed, 0.0, f"gefu-sim reproduce --study {study.name}", clock.stages,
-                        clock.machine or "unknown (not in timings.json)", results, stage_commits(study, clock),
-                        claims=claims, sensors=sensors["rows"], labels=label_stage(study), sweeps=sweeps,
-                        rewritten_by=f"gefu-sim report --study {study.name}")
-    atomic_write_text(results / "claims.json", json.dumps(claims, indent=1))  # after the report: both or neither
-    for summary in sweeps:
-        atomic_write_text(results / "sweeps" / summary["sweep"] / "summary.json", json.dumps(summary, indent=1, default=float))
-    _log(f"wrote {path}, {results / 'claims.json'} and the sweeps' summaries")
-    return path
-
-
-def _rescore_open_loop(open_dir: Path, window_ms: float) -> None:
-    """The open-loop metrics again from the stored per-sample predictions where their intervals
-    were made by another method than today's (the stamp says which); the stamp follows, so a
-    `reproduce` with the same checkpoints finds the stage current."""
-    from gefu_sim.evaluation.metrics import INTERVALS
-    from gefu_sim.evaluation.open_loop import rescore
-
-    stamp = _cached_json(open_dir / "stamp.json") or {}
-    if stamp.get("intervals") == INTERVALS:
-        return
-    _log(f"open loop: intervals again from the stored predictions ({INTERVALS})")
-    metrics = rescore(open_dir, window_ms)
-    atomic_write_text(open_dir / "stamp.json", json.dumps({**stamp, "intervals": INTERVALS, "metrics": _sha(metrics)}))
-
-
-def _restated_sweep(study: StudyConfig, name: str, fix: str) -> dict:
-    """A sweep's stored summary with its breaking points and fusion wins decided again, by
-    today's rule, from the per-episode rows of its stored closed-loop results."""
-    from gefu_sim.errors import UserError
-    from gefu_sim.study import study_sweep
-    from gefu_sim.sweep.results import definition, sweep_verdicts
-
-    folder = results_dir() / "sweeps" / name
-    summary = _cached_json(folder / "summary.json")
-    if summary is None:
-        raise UserError(f"{folder / 'summary.json'}: sweep {name} has no stored summary; {fix}")
-    cfg = study_sweep(study, name)
-    closed = {p: r for p in cfg.all_policies if (r := _cached_json(folder / "closed_loop" / f"{p}.json")) is not None}
-    today = definition(cfg)
-    changed = [k for k, v in today.items() if summary.get(k) != v]  # the sweep file changed since it was driven
-    return {**summary, **sweep_verdicts(cfg, closed), "definition_changed": changed}

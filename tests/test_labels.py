@@ -11,7 +11,7 @@ from gefu_sim.config import ConfigError
 from gefu_sim.conventions import DART_NOISE_STD, EVALUATION_SEED, RECORDING_SEED
 from gefu_sim.data import collect
 from gefu_sim.data.cache import Cache, build_cache
-from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN
+from gefu_sim.data.protocol import DROPPED, SLOW, TEST, TRAIN, ProtocolConfig
 from gefu_sim.evaluation.labels import label_table, road_part
 
 
@@ -66,7 +66,7 @@ def test_split_recordings_fill_their_split_and_carry_the_road_part(tmp_path):
 
     _, _, label, road, speed = recording_labels(test)
     # the table covers the samples the open loop scores: at or above the protocol's test speed
-    assert rows[0]["n"] == int(np.sum(speed >= 15.0))
+    assert rows[0]["n"] == int(np.sum(speed >= ProtocolConfig().test_min_speed_kmh))
     slow = label_table([test], min_speed_kmh=float(np.median(speed)))[0]
     assert slow["n"] < rows[0]["n"] and slow["n"] + slow["n_slow"] == 128
     # no injected noise: each step executes the label recorded at the state before it

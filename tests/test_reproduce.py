@@ -271,7 +271,7 @@ def _stored_study(study, monkeypatch, machine="machine of the run"):
     and the data cache), for a study of the fixture's policies; returns (study config, closed)."""
     import shutil
 
-    from gefu_sim import reproduce
+    from gefu_sim import pipeline, report_rewrite
     from gefu_sim.study import load_study
 
     cache, open_dir, results, clock, root = study
@@ -297,9 +297,9 @@ def _stored_study(study, monkeypatch, machine="machine of the run"):
     (work / "data" / "cache").mkdir(parents=True)
     shutil.copy(cache, work / "data" / "cache" / "sim_quick.h5")
     # the real data stage records 16 drives: here the fixture's cache stands in for it
-    monkeypatch.setattr(reproduce, "sim_cache_is_current", lambda profile: True)
-    monkeypatch.setattr(reproduce, "sim_cache", lambda profile, progress=True: work / "data" / "cache" / f"sim_{profile}.h5")
-    monkeypatch.setattr(reproduce, "label_stage", lambda s: [])
+    monkeypatch.setattr(pipeline, "sim_cache_is_current", lambda profile: True)
+    monkeypatch.setattr(pipeline, "sim_cache", lambda profile, progress=True: work / "data" / "cache" / f"sim_{profile}.h5")
+    monkeypatch.setattr(report_rewrite, "label_stage", lambda s: [])
     return cfg, closed
 
 
@@ -307,7 +307,8 @@ def test_the_report_is_rewritten_from_the_stored_results_alone(study, monkeypatc
     """`gefu-sim report`: claims.json and README.md from the stores, with today's statistics, the
     stage clock's machine and commits, and a line saying no stage ran again."""
     from gefu_sim.evaluation.claims import claim_sentence
-    from gefu_sim.reproduce import rewrite_report, study_claims
+    from gefu_sim.report_rewrite import rewrite_report
+    from gefu_sim.reproduce import study_claims
 
     cfg, closed = _stored_study(study, monkeypatch)
     path = rewrite_report(cfg)
@@ -322,7 +323,10 @@ def test_the_report_is_rewritten_from_the_stored_results_alone(study, monkeypatc
 
 @pytest.mark.parametrize("damage, message", [
     (lambda w: (w / "results" / "closed_loop" / "dbl.json").unlink(),
-     "dbl.json: no stored closed-loop result of dbl; run `gefu-sim reproduce --study quick`, which drives what is missing"),
+     "dbl.json: no stored closed-loop result of dbl; run `gefu-sim reproduce --study quick`, which redoes what is missing"),
+    (lambda w: (w / "results" / "closed_loop" / "cmb.json").write_text(json.dumps(
+        {**json.loads((w / "results" / "closed_loop" / "cmb.json").read_text()), "episodes_stored": 3,
+         "episodes_requested": 16})), "cmb.json: 3 of 16 episodes stored (an interrupted run)"),
     (lambda w: (w / "results" / "closed_loop" / "aps.json").write_text(json.dumps({"episodes": 1, "seed": 100})),
      "aps.json: driven as (episodes, seed, seconds, conditions) = (1, 100, None, []), the study quick asks"),
     (lambda w: (w / "results" / "sensors.json").write_text("{not json"),
@@ -332,7 +336,7 @@ def test_the_report_is_rewritten_from_the_stored_results_alone(study, monkeypatc
 ])
 def test_a_missing_or_mismatched_store_is_named_and_nothing_is_written(study, monkeypatch, damage, message):
     from gefu_sim.errors import UserError
-    from gefu_sim.reproduce import rewrite_report
+    from gefu_sim.report_rewrite import rewrite_report
 
     cfg, _ = _stored_study(study, monkeypatch)
     work = Path.cwd()
@@ -340,6 +344,28 @@ def test_a_missing_or_mismatched_store_is_named_and_nothing_is_written(study, mo
     with pytest.raises(UserError, match=re.escape(message)):
         rewrite_report(cfg)
     assert not (work / "results" / "README.md").exists() and not (work / "results" / "claims.json").exists()
+
+
+def test_a_fault_found_after_the_cheap_checks_still_leaves_every_store_as_it_was(study, monkeypatch):
+    """Recordings too old for the labels table fail after the open-loop rescore was decided: the
+    metrics it would rewrite, their stamp, the report and the claims are all untouched."""
+    from gefu_sim import report_rewrite
+    from gefu_sim.errors import UserError
+    from gefu_sim.report_rewrite import rewrite_report
+
+    cfg, _ = _stored_study(study, monkeypatch)
+    ol = Path.cwd() / "results" / "open_loop" / "sim_quick"
+    (ol / "stamp.json").write_text(json.dumps({"aps": "fp"}))  # intervals of another method: a rescore is due
+    before = {f: (ol / f).read_bytes() for f in ("metrics.csv", "stamp.json")}
+
+    def old_recordings(_study):
+        raise ValueError("test_s50.hdf5: no /gefu/road_steering_wheel_angle (recorded before issue 15; re-record it)")
+
+    monkeypatch.setattr(report_rewrite, "label_stage", old_recordings)
+    with pytest.raises(UserError, match=re.escape("recorded before issue 15; re-record it); run `gefu-sim reproduce")):
+        rewrite_report(cfg)
+    assert {f: (ol / f).read_bytes() for f in before} == before
+    assert not (Path.cwd() / "results" / "README.md").exists() and not (Path.cwd() / "results" / "claims.json").exists()
 
 
 def test_the_report_command_names_the_missing_store_in_one_line(tmp_path, monkeypatch):
@@ -354,9 +380,10 @@ def test_the_report_command_names_the_missing_store_in_one_line(tmp_path, monkey
 
 def test_the_report_rescores_open_loop_intervals_made_by_another_method(study, monkeypatch):
     """Metrics whose stamp names another interval method are redone from the stored per-sample
-    predictions (no model runs); the stamp then names today's, and the point values stay."""
+    predictions (no model runs), the point values from those predictions; the stamp then names
+    today's method, and a second rewrite leaves them alone."""
     from gefu_sim.evaluation.metrics import INTERVALS
-    from gefu_sim.reproduce import rewrite_report
+    from gefu_sim.report_rewrite import rewrite_report
 
     cfg, _ = _stored_study(study, monkeypatch)
     ol = Path.cwd() / "results" / "open_loop" / "sim_quick"
@@ -379,6 +406,6 @@ def test_the_report_rescores_open_loop_intervals_made_by_another_method(study, m
     assert rows[("aps", "night")]["n"] == "100"
     stamp = json.loads((ol / "stamp.json").read_text())
     assert stamp["intervals"] == INTERVALS and stamp["aps"] == "fp-of-aps" and "metrics" in stamp
-    before = (ol / "metrics.csv").read_text()
-    rewrite_report(cfg)  # current now: not redone
-    assert (ol / "metrics.csv").read_text() == before
+    written = (ol / "metrics.csv").stat().st_mtime_ns
+    rewrite_report(cfg)  # current now: not redone (a redo would write the file again)
+    assert (ol / "metrics.csv").stat().st_mtime_ns == written

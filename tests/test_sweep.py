@@ -95,7 +95,7 @@ def test_the_speed_sweep_drives_one_road_at_every_speed():
     (["nosuch"], "unknown sweep 'nosuch'"),
     (["--base", "day", "--param", "speed.speed_kmh", "--values", "50", "--policies", "nope"], "nope"),
     (["--base", "day", "--param", "lighting.ambient", "--values", "0.1234561,0.1234562"], "within 6 significant"),
-    (["--base", "day", "--param", "episode_s", "--values", "5,10"], "a key other than episode_s"),
+    (["--base", "day", "--param", "episode_s", "--values", "5,10"], "keys other than episode_s"),
     # sweep files: a log range of the wrong types, an open loop shorter than the measured episode
     (["bad_range.toml"], "log_range must be [from, to, n] with two numbers and an integer n, got ['a', 0.001, 4]"),
     (["short_open.toml"], "open_loop.seconds = 5.0 is invalid: must be 0 or at least the closed loop's 20 s"),

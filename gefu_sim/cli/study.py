@@ -24,7 +24,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from gefu_sim.reproduce import rewrite_report
+    from gefu_sim.report_rewrite import rewrite_report
     from gefu_sim.study import PROFILE_STUDY, load_study
 
     study = load_study(args.study or PROFILE_STUDY[args.profile])
@@ -125,8 +125,8 @@ def add_parsers(sub) -> None:
                    help="where the closed loop runs (ray: a local Ray, or the cluster in RAY_ADDRESS)")
     p.set_defaults(func=_cmd_reproduce)
 
-    p = sub.add_parser("report", help="rewrite results/claims.json and results/README.md from the study's stored "
-                                      "results (nothing trained or driven)")
+    p = sub.add_parser("report", help="rewrite results/claims.json, results/README.md and the sweeps' summaries "
+                                      "from the study's stored results (nothing trained or driven)")
     p.add_argument("--study", default=None, help="a study definition, as for reproduce (default: the profile's)")
     p.add_argument("--profile", choices=["quick", "paper"], default="quick", help="without --study, this profile's study")
     p.set_defaults(func=_cmd_report)

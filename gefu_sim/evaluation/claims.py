@@ -123,7 +123,8 @@ def _compare(rows_a: list[Mapping], rows_b: list[Mapping], metric: str):
     def seeds(rows):
         return {r[TRAINING_SEED_FIELD] for r in rows} if all(TRAINING_SEED_FIELD in r for r in rows) else None
 
-    if seeds(rows_a) is not None and seeds(rows_a) == seeds(rows_b):
+    seeds_a = seeds(rows_a)
+    if seeds_a is not None and seeds_a == seeds(rows_b):
         return pair_rows(rows_a, rows_b, (CONDITION_FIELD, EPISODE_SEED_FIELD, TRAINING_SEED_FIELD))
     return pair_rows(mean_over_training_seeds(rows_a, [metric]), mean_over_training_seeds(rows_b, [metric]),
                      (CONDITION_FIELD, EPISODE_SEED_FIELD))

@@ -133,11 +133,12 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
     out = out_root / Path(data).stem
     results = {}
     for name, (_spec, model) in models.items():
-        trained = model_protocol(model)
         if model.window_ms != cache.protocol.window_ms:
             raise UserError(f"policy {name} was trained with {model.window_ms} ms windows but {cache_path} has "
                             f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
-        if trained.lookahead_ms != cache.protocol.lookahead_ms:
+        trained = model_protocol(model)
+        # a checkpoint from before the protocol was stored says nothing about its look-ahead
+        if "protocol" in model.meta and trained.lookahead_ms != cache.protocol.lookahead_ms:
             raise UserError(f"policy {name} was trained on labels {trained.lookahead_ms:g} ms ahead but {cache_path}'s "
                             f"are {cache.protocol.lookahead_ms:g} ms ahead; build a cache with --lookahead-ms "
                             f"{trained.lookahead_ms:g}")
@@ -152,7 +153,7 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
                      f"{y[k]:.4f}", f"{pred[k]:.4f}", *gate_cells[k]] for k, i in enumerate(idx)])
         condition = np.array(cache.conditions, dtype=object)[cache.condition[idx]]
         results[name] = score(y, pred, cache.recording[idx], condition, cache.protocol.window_ms, n_boot)
-    _write_metrics(out, results, {name: (spec.strategy, spec.model, model.meta.get("backbone", ""))
+    write_metrics(out, results, {name: (spec.strategy, spec.model, model.meta.get("backbone", ""))
                                   for name, (spec, model) in models.items()})
     from gefu_sim.evaluation.figures import figure_gallery, figure_sequence
 
@@ -172,10 +173,10 @@ def score(y: np.ndarray, pred: np.ndarray, recording: np.ndarray, condition: np.
             for g, m in groups.items() if m.sum() > 1}
 
 
-def rescore(out: Path, window_ms: float, n_boot: int = 1000) -> Path:
-    """metrics.csv and table_ii.md of `out` again from its predictions_<policy>.csv (the per-sample
-    predictions evaluate_offline stored), with today's intervals: for a change of the statistics,
-    no model is run. Returns metrics.csv."""
+def rescored(out: Path, window_ms: float, n_boot: int = 1000) -> tuple[dict, dict]:
+    """(results, info) for `write_metrics`: the metrics of `out` again from its
+    predictions_<policy>.csv (the per-sample predictions evaluate_offline stored), with today's
+    intervals — for a change of the statistics, no model is run. Reads only."""
     with open(out / "metrics.csv") as fh:
         info = {r["policy"]: (r["strategy"], r["model"], r.get("backbone", "")) for r in csv.DictReader(fh)}
     results = {}
@@ -185,11 +186,10 @@ def rescore(out: Path, window_ms: float, n_boot: int = 1000) -> Path:
         y, pred = (np.array([float(r[k]) for r in rows]) for k in ("steering_deg", "predicted_deg"))
         results[name] = score(y, pred, np.array([int(r["recording"]) for r in rows]),
                               np.array([r["condition"] for r in rows], dtype=object), window_ms, n_boot)
-    _write_metrics(out, results, info, merge=False)
-    return out / "metrics.csv"
+    return results, info
 
 
-def _write_metrics(out: Path, results: dict, info: dict[str, tuple[str, str, str]], merge: bool = True) -> None:
+def write_metrics(out: Path, results: dict, info: dict[str, tuple[str, str, str]], merge: bool = True) -> Path:
     """metrics.csv (merged with earlier policies on the same data unless not `merge`) and
     table_ii.md; info: policy → (strategy, model, backbone)."""
     path = out / "metrics.csv"
@@ -210,6 +210,7 @@ def _write_metrics(out: Path, results: dict, info: dict[str, tuple[str, str, str
     ordered = sorted(rows.values(), key=lambda r: (r["policy"], r["condition"]))
     _write_csv(path, header, [[r.get(h, "") for h in header] for r in ordered])
     write_table_ii(out)
+    return path
 
 
 def write_table_ii(out: Path) -> Path:

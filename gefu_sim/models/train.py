@@ -74,6 +74,10 @@ def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
 # of its sequences; v1 applied the protocol's 40 s train part to such recordings too, which put
 # 28 of every 60 s (43 % of the training samples) into validation.
 VALIDATION = "last 20% of each training stretch (v2)"
+# How a K-frame model's sequences are cut (data/sequences.py): v2 at the validation boundary
+# above (v1 cut them at the older rule's 32 s). Recorded in every checkpoint; `reproduce`
+# retrains a K-frame model trained under another.
+SEQUENCES = "segments at validation_rows (v2)"
 
 
 def validation_mask(cache: Cache, idx: np.ndarray) -> np.ndarray:
@@ -218,7 +222,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         bf16 = use_bf16(profile, dev)
         config = {"policy": spec.name, "strategy": spec.strategy, "model": spec.model, "architecture": arch,
                   "backbone": backbone, "profile": profile.to_dict(), "seed": seed, "world_size": ddp.world,
-                  "bf16": bf16, "data_fingerprint": cache.fingerprint, "validation": VALIDATION}
+                  "bf16": bf16, "data_fingerprint": cache.fingerprint, "validation": VALIDATION,
+                  "sequences": SEQUENCES}
         if frames > 1:  # only where it matters: older checkpoints' configs (and resume files) stay valid
             config["frames"] = frames
         if lr != profile.lr:

@@ -100,8 +100,9 @@ class SweepConfig:
                 list(self.policies), "a non-empty list without repeats")
         require(self.param not in self.couple and self.param not in dict(self.fixed), "param", self.param,
                 "not also in couple or set")
-        require("episode_s" not in (self.param, *self.couple, *dict(self.fixed)), "param", self.param,
-                "a key other than episode_s: [closed_loop] seconds sets every episode's length")
+        require("episode_s" not in (self.param, *self.couple, *dict(self.fixed)), "param, couple and set",
+                [self.param, *self.couple, *dict(self.fixed)],
+                "keys other than episode_s: [closed_loop] seconds sets every episode's length")
         # a measure of the derived scenario (the standstill share) is read over the closed loop's
         # seconds: an open-loop drive shorter than that would miss what the values change
         require(self.x == "value" or self.open_loop.seconds == 0 or self.open_loop.seconds >= self.closed_loop.seconds,
