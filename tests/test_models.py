@@ -327,6 +327,20 @@ def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path, monkeyp
             str(tmp_path / "ol"), "--bootstrap", "100")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "tiny_cmb" in (tmp_path / "ol" / "drive_test" / "metrics.csv").read_text()
+    # a second policy scored on the same data joins the folder's table; another cache under the same
+    # name starts the folder over (its rows and predictions would sit beside a different data set)
+    twin = tmp_path / "tiny_twin.toml"
+    twin.write_text(policy.read_text())
+    assert run("evaluate-offline", "--policy", str(twin), "--data", str(tiny_cache), "--out-dir", str(tmp_path / "ol"),
+               "--bootstrap", "50").returncode == 0
+    assert {"tiny_cmb", "tiny_twin"} <= set((out / "metrics.csv").read_text().replace(",", " ").split())
+    other = tmp_path / "other" / "cache.h5"
+    build_cache([tmp_path / "drive_test.hdf5"], other, ProtocolConfig(), progress=False,
+                scaling=(EventScaling(1.0, 1.0), LabelScaling(0.0, 1.0)))
+    r = run("evaluate-offline", "--policy", str(twin), "--data", str(other), "--out-dir", str(tmp_path / "ol"),
+            "--bootstrap", "50")
+    assert r.returncode == 0 and "scored on another cache before" in r.stdout
+    assert "tiny_cmb" not in (out / "metrics.csv").read_text() and not (out / "predictions_tiny_cmb.csv").exists()
     ahead = tmp_path / "ahead.h5"  # labels 100 ms ahead: not what the model learned to predict
     build_cache([tmp_path / "drive_test.hdf5"], ahead, ProtocolConfig(lookahead_ms=100.0), progress=False,
                 scaling=(EventScaling(1.0, 1.0), LabelScaling(0.0, 1.0)))

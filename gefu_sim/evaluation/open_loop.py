@@ -130,9 +130,7 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
     cache = open_with(cache_path, (m.spec.event_source for _, m in models.values()), progress)
     if not len(cache.indices(TEST)):
         raise UserError(f"{cache_path}: no test samples (recordings shorter than the split's 40 s training part?)")
-    out = out_root / Path(data).stem
-    results = {}
-    for name, (_spec, model) in models.items():
+    for name, (_spec, model) in models.items():  # every model fits the data before anything is written
         if model.window_ms != cache.protocol.window_ms:
             raise UserError(f"policy {name} was trained with {model.window_ms} ms windows but {cache_path} has "
                             f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
@@ -142,6 +140,10 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
             raise UserError(f"policy {name} was trained on labels {trained.lookahead_ms:g} ms ahead but {cache_path}'s "
                             f"are {cache.protocol.lookahead_ms:g} ms ahead; build a cache with --lookahead-ms "
                             f"{trained.lookahead_ms:g}")
+    out = out_root / Path(data).stem
+    _forget_other_data(out, cache.fingerprint, progress)
+    results = {}
+    for name, (_spec, model) in models.items():
         idx, pred, gate = predict_split(model, cache, progress=progress)
         y = cache.steering_deg[idx]
         # late fusion's gate per sample: the weight on the grayscale branch (1 − it on the events)
@@ -155,11 +157,38 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
         results[name] = score(y, pred, cache.recording[idx], condition, cache.protocol.window_ms, n_boot)
     write_metrics(out, results, {name: (spec.strategy, spec.model, model.meta.get("backbone", ""))
                                   for name, (spec, model) in models.items()})
+    atomic_write_text(out / DATA_FILE, json.dumps({"cache": str(cache_path), "fingerprint": cache.fingerprint}))
     from gefu_sim.evaluation.figures import figure_gallery, figure_sequence
 
     figure_sequence(out, cache)
     figure_gallery(out, cache)
     return {"out": str(out), "cache": str(cache_path), "results": results}
+
+
+# Which cache a folder's rows were scored on: metrics.csv merges policies scored one run after
+# another, which is only a table of one data set while the cache stays the same.
+DATA_FILE = "data.json"
+
+
+def _forget_other_data(out: Path, fingerprint: str, progress: bool) -> None:
+    """Remove a folder's metrics, table and predictions when they were scored on another cache
+    than `fingerprint` (the same --data name, rebuilt or replaced): merged into this run's
+    table they would put two data sets side by side, and the figures pair predictions with
+    this cache's samples by position. A folder from before DATA_FILE is kept as it is."""
+    stored = out / DATA_FILE
+    if not stored.exists():
+        return
+    try:
+        before = json.loads(stored.read_text()).get("fingerprint")
+    except (ValueError, AttributeError):
+        before = None
+    if before == fingerprint:
+        return
+    old = [out / "metrics.csv", out / "table_ii.md", stored, *out.glob("predictions_*.csv")]
+    if progress:
+        print(f"{out}: scored on another cache before; its {len(old) - 3} prediction files and table start over")
+    for path in old:
+        path.unlink(missing_ok=True)
 
 
 def score(y: np.ndarray, pred: np.ndarray, recording: np.ndarray, condition: np.ndarray, window_ms: float,
