@@ -136,10 +136,10 @@ def test_windows_carry_every_event_once(tmp_path):
 
 def test_split_and_balancing_proportions():
     cfg = ProtocolConfig()
-    t = np.arange(0, 600, 0.05)  # 10 minutes at 50 ms
+    t = np.round(np.arange(1, 12001) * 0.05, 3)  # 10 minutes of 50 ms windows, by their ends
     split = split_codes(t, cfg)
     assert np.mean(split == TRAIN) == pytest.approx(40 / 60, abs=1e-3)
-    assert np.all(split[(t % 60) >= 40] == TEST)
+    assert np.all(split[(t - 0.05) % 60 >= 40 - 1e-9] == TEST) and not np.any(split == DROPPED)
     rng = np.random.default_rng(0)
     steer = rng.normal(0, 10, t.size)
     speed = np.full(t.size, 50.0)
@@ -149,6 +149,22 @@ def test_split_and_balancing_proportions():
     assert np.all(balanced[split == TEST] == TEST)  # the test split is untouched
     assert np.all(balanced[(split == TRAIN) & ~easy] == TRAIN)
     np.testing.assert_array_equal(balanced, balance(split, steer, speed, cfg, np.random.default_rng(1)))
+
+
+def test_a_window_is_split_by_the_time_it_covers_and_a_look_ahead_never_crosses_a_boundary():
+    t = np.round(np.arange(1, 2401) * 0.05, 3)  # two minutes, window ends
+    at = {round(float(x), 2): int(c) for x, c in zip(t, split_codes(t, ProtocolConfig()))}
+    # (39.95, 40.00] is training time, (40.00, 40.05] test time; at 60 s the next training stretch begins
+    assert (at[40.0], at[40.05], at[60.0], at[60.05]) == (TRAIN, TEST, TEST, TRAIN)
+    ahead = split_codes(t, ProtocolConfig(lookahead_ms=300.0))
+    dropped = t[ahead == DROPPED]
+    # labels 300 ms past the window's end: 6 windows at each of the 4 boundaries are neither
+    assert len(dropped) == 24
+    assert np.allclose(dropped[:6], [39.75, 39.8, 39.85, 39.9, 39.95, 40.0])
+    label_s = t + 0.3
+    start_s = t - 0.05
+    train, test = ahead == TRAIN, ahead == TEST
+    assert np.all(label_s[train] % 60 <= 40 + 1e-9) and np.all(start_s[test] % 60 >= 40 - 1e-9)
 
 
 def test_speed_thresholds_follow_maqueda():

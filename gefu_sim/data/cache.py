@@ -55,7 +55,9 @@ EVENT_CHUNK = 1
 # Version 2: windows are (t, t + w] (a window owns the events and the APS frame stamped at its
 # end, as a closed-loop step does); version 1 paired each window's events with the frame of
 # its start. Caches and checkpoints built on version 1 are rebuilt (their fingerprint differs).
-WINDOW_VERSION = 2
+# Version 3: a recording split by the protocol classes a window by the time it covers, and drops
+# the windows whose look-ahead label crosses a train/test boundary (protocol.split_codes).
+WINDOW_VERSION = 3
 
 
 def fingerprint(paths: list[Path], cfg: ProtocolConfig, crop_px: int) -> str:

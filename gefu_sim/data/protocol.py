@@ -72,9 +72,22 @@ def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, c
     return np.isin(split, (TRAIN, DROPPED)) & (phase >= 0.8 * stretch)
 
 
-def split_codes(t_rel_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
-    """TRAIN for the first train_s of every sequence_s sequence of a recording, else TEST."""
-    return np.where(np.mod(t_rel_s, cfg.sequence_s) < cfg.train_s, TRAIN, TEST).astype(np.uint8)
+def split_codes(t_end_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
+    """(N,) split codes of a recording's windows, t_end_s: (N,) each window's end (s from the
+    recording's start). TRAIN when the window and its label (lookahead_ms after its end) lie in
+    the first train_s of a sequence_s sequence, TEST when both lie in the rest of it, DROPPED
+    when they straddle a boundary. A window is classed by the time it covers, not by its end
+    (the window ending at 40.00 s covers training time), and no training label is read from
+    test time, nor a test label from training time: a look-ahead of 300 ms drops 6 windows of
+    50 ms at each boundary."""
+    eps = 1e-9  # window ends sit on a 1 ms grid: compare boundaries with a tolerance for float sums
+    start = np.asarray(t_end_s, float) - cfg.window_ms / 1000.0
+    label = start + (cfg.window_ms + cfg.lookahead_ms) / 1000.0
+    sequence = np.floor_divide(start + eps, cfg.sequence_s) * cfg.sequence_s
+    first, last = start - sequence, label - sequence  # phases in the window's sequence, s
+    train = last <= cfg.train_s + eps
+    test = (first >= cfg.train_s - eps) & (last <= cfg.sequence_s + eps)
+    return np.select([train, test], [TRAIN, TEST], DROPPED).astype(np.uint8)
 
 
 def balance(split: np.ndarray, steering_deg: np.ndarray, speed_kmh: np.ndarray, cfg: ProtocolConfig,
