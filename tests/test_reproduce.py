@@ -409,3 +409,32 @@ def test_the_report_rescores_open_loop_intervals_made_by_another_method(study, m
     written = (ol / "metrics.csv").stat().st_mtime_ns
     rewrite_report(cfg)  # current now: not redone (a redo would write the file again)
     assert (ol / "metrics.csv").stat().st_mtime_ns == written
+
+
+def test_reproduce_retrains_a_k_frame_model_cut_under_the_old_sequence_rule(tmp_path, monkeypatch):
+    """A K-frame checkpoint without today's sequence rule is retrained; a one-frame model, whose
+    samples the rule does not touch, and a K-frame one with the rule are kept."""
+    from gefu_sim import reproduce
+    from gefu_sim.models import train
+    from gefu_sim.models.profiles import get_profile
+    from gefu_sim.policies.specs import load_policy_spec
+
+    monkeypatch.chdir(tmp_path)
+    cfg = dataclasses.replace(load_study("quick"), models=("xu", "aps"), baselines=(), training_seeds=(0,),
+                              single_seed_models=(), sweeps=())
+    for name in cfg.models:
+        path = load_policy_spec(name).checkpoint_path(cfg.profile, training_seed=0)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"")
+    meta = {"seed": 0, "profile": get_profile(cfg.profile).to_dict(), "validation": train.VALIDATION}
+    trained = []
+    monkeypatch.setattr(reproduce, "read_meta", lambda path: meta)
+    monkeypatch.setattr(reproduce, "checkpoint_staleness", lambda *args: None)
+    monkeypatch.setattr(train, "train_policy", lambda spec, *args, **kwargs: trained.append(spec.name))
+    clock = StageClock(tmp_path / "timings.json", "quick")
+    reproduce.train_stage(cfg, tmp_path / "cache.h5", clock)
+    assert trained == ["xu"]
+    meta["sequences"] = train.SEQUENCES
+    trained.clear()
+    reproduce.train_stage(cfg, tmp_path / "cache.h5", clock)
+    assert trained == []
