@@ -58,8 +58,7 @@ def from_table(cls: type[T], table: Any, where: str) -> T:
     values = {}
     for key, value in table.items():
         expected = fields[key].type
-        if expected in ("float", float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+        value = _scalar(value, expected, key, where)
         if isinstance(value, list):
             value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         values[key] = value
@@ -67,6 +66,26 @@ def from_table(cls: type[T], table: Any, where: str) -> T:
         return cls(**values)
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"{where}: {exc}") from None
+
+
+_SCALARS = {"bool": bool, "int": int, "float": float, "str": str}
+
+
+def _scalar(value: Any, expected: Any, key: str, where: str) -> Any:
+    """`value` as the scalar type a field declares ("bool", "int", "float" or "str"; others pass):
+    an int is a float, an integral float (a sweep's 2.0) an int; anything else of the wrong type
+    is a ConfigError — TOML's "false" is a string, and a non-empty string is true."""
+    kind = _SCALARS.get(expected if isinstance(expected, str) else getattr(expected, "__name__", ""))
+    if kind is None:
+        return value
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if kind is float and number:
+        return float(value)
+    if kind is int and number and float(value).is_integer():
+        return int(value)
+    if isinstance(value, kind) and (kind is not int or not isinstance(value, bool)):
+        return value
+    raise ConfigError(f"{where}: {key} = {value!r} is {type(value).__name__}, expected {kind.__name__}")
 
 
 def require(condition: bool, key: str, value: Any, rule: str) -> None:

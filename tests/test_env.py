@@ -80,6 +80,15 @@ def test_scenario_errors_name_file_and_key(tmp_path):
         load_scenario(bad)
     with pytest.raises(ConfigError, match="unknown scenario 'nigth'"):
         load_scenario("nigth")
+    # a value of the wrong type: TOML's "false" is a string, and a non-empty string would be true
+    bad.write_text('name = "bad"\ndescription = "x"\n[lighting]\nheadlights = "false"\n')
+    with pytest.raises(ConfigError, match=r"bad.toml: \[lighting\]: headlights = 'false' is str, expected bool"):
+        load_scenario(bad)
+    bad.write_text('name = "bad"\ndescription = "x"\n[traffic]\nvehicles = 2.5\n')
+    with pytest.raises(ConfigError, match=r"vehicles = 2.5 is float, expected int"):
+        load_scenario(bad)
+    bad.write_text('name = "bad"\ndescription = "x"\n[traffic]\nvehicles = 2.0\n')  # a sweep's integral float
+    assert load_scenario(bad).traffic.vehicles == 2 and isinstance(load_scenario(bad).traffic.vehicles, int)
 
 
 def test_seed_reproduces_everything():
