@@ -96,6 +96,7 @@ def test_the_speed_sweep_drives_one_road_at_every_speed():
     (["--base", "day", "--param", "speed.speed_kmh", "--values", "50", "--policies", "nope"], "nope"),
     (["--base", "day", "--param", "lighting.ambient", "--values", "0.1234561,0.1234562"], "within 6 significant"),
     (["--base", "day", "--param", "episode_s", "--values", "5,10"], "keys other than episode_s"),
+    (["speed", "--out-name", "fast2"], "a named sweep brings its own --base/--param/values and folder name"),
     # sweep files: a log range of the wrong types, an open loop shorter than the measured episode
     (["bad_range.toml"], "log_range must be [from, to, n] with two numbers and an integer n, got ['a', 0.001, 4]"),
     (["short_open.toml"], "open_loop.seconds = 5.0 is invalid: must be 0 or at least the closed loop's 20 s"),

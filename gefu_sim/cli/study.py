@@ -69,8 +69,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     values = _sweep_values(args)
     policies = tuple(p for p in args.policies.split(",") if p) if args.policies else None
     if args.name:
-        if values is not None or args.param or args.base:
-            raise UserError("a named sweep brings its own --base/--param/values; drop them or drop the name")
+        if values is not None or args.param or args.base or args.out_name:
+            raise UserError("a named sweep brings its own --base/--param/values and folder name (--out-name); "
+                            "drop them or drop the name")
         cfg = load_sweep(args.name, **({"policies": policies} if policies else {}))
     else:
         if not (args.base and args.param and values):
