@@ -45,7 +45,6 @@ from gefu_sim.sensors.events import EVENT_DTYPE
 STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}
 
 
-
 def country_road_config(sc: Scenario) -> dict:
     """CountryRoadEnv's road and traffic settings for a scenario: the road laid out for its
     design speed (the top speed unless `road.design_speed_kmh` is set), long enough for the
@@ -60,6 +59,7 @@ def country_road_config(sc: Scenario) -> dict:
         "vehicles_count": sc.traffic.vehicles,
         "traffic_speed_range": [sc.traffic.speed_kmh_min / 3.6, sc.traffic.speed_kmh_max / 3.6],
     }
+
 
 class GefuDrivingEnv(gym.Env):
     """Lane keeping on a highway-env road with APS + DVS observations.

@@ -56,6 +56,9 @@ def approach_name(strategy: str, model: str, backbone: str = "") -> str:
     return name + (f", {backbone}" if backbone.startswith(("vit", "swin")) else "") + " (ours)"
 
 
+# Which cache a folder's rows were scored on: metrics.csv merges policies scored one run after
+# another, which is only a table of one data set while the cache stays the same.
+DATA_FILE = "data.json"
 
 
 def model_protocol(model: GefuModel) -> ProtocolConfig:
@@ -163,11 +166,6 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
     figure_sequence(out, cache)
     figure_gallery(out, cache)
     return {"out": str(out), "cache": str(cache_path), "results": results}
-
-
-# Which cache a folder's rows were scored on: metrics.csv merges policies scored one run after
-# another, which is only a table of one data set while the cache stays the same.
-DATA_FILE = "data.json"
 
 
 def _forget_other_data(out: Path, fingerprint: str, progress: bool) -> None:
