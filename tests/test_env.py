@@ -70,25 +70,27 @@ def test_every_scenario_loads_and_is_listed():
         assert sc.name == name and sc.description
 
 
-def test_scenario_errors_name_file_and_key(tmp_path):
+@pytest.mark.parametrize("table, message", [
+    ("[speed]\nspeed_kmh = -5", r"bad.toml: \[speed\]: speed_kmh = -5"),
+    ("[lighting]\nambiant = 1", r"unknown key\(s\) ambiant"),
+    # a value of the wrong type: TOML's "false" is a string, and a non-empty string would be true
+    ('[lighting]\nheadlights = "false"', r"bad.toml: \[lighting\]: headlights = 'false' is str, expected bool"),
+    ("[traffic]\nvehicles = 2.5", r"vehicles = 2.5 is float, expected int"),
+])
+def test_scenario_errors_name_file_and_key(tmp_path, table, message):
     bad = tmp_path / "bad.toml"
-    bad.write_text('name = "bad"\ndescription = "x"\n[speed]\nspeed_kmh = -5\n')
-    with pytest.raises(ConfigError, match=r"bad.toml: \[speed\]: speed_kmh = -5"):
+    bad.write_text(f'name = "bad"\ndescription = "x"\n{table}\n')
+    with pytest.raises(ConfigError, match=message):
         load_scenario(bad)
-    bad.write_text('name = "bad"\ndescription = "x"\n[lighting]\nambiant = 1\n')
-    with pytest.raises(ConfigError, match=r"unknown key\(s\) ambiant"):
-        load_scenario(bad)
+
+
+def test_an_unknown_scenario_is_named_and_an_integral_float_is_an_int(tmp_path):
     with pytest.raises(ConfigError, match="unknown scenario 'nigth'"):
         load_scenario("nigth")
-    # a value of the wrong type: TOML's "false" is a string, and a non-empty string would be true
-    bad.write_text('name = "bad"\ndescription = "x"\n[lighting]\nheadlights = "false"\n')
-    with pytest.raises(ConfigError, match=r"bad.toml: \[lighting\]: headlights = 'false' is str, expected bool"):
-        load_scenario(bad)
-    bad.write_text('name = "bad"\ndescription = "x"\n[traffic]\nvehicles = 2.5\n')
-    with pytest.raises(ConfigError, match=r"vehicles = 2.5 is float, expected int"):
-        load_scenario(bad)
-    bad.write_text('name = "bad"\ndescription = "x"\n[traffic]\nvehicles = 2.0\n')  # a sweep's integral float
-    assert load_scenario(bad).traffic.vehicles == 2 and isinstance(load_scenario(bad).traffic.vehicles, int)
+    sc = tmp_path / "sc.toml"
+    sc.write_text('name = "sc"\ndescription = "x"\n[traffic]\nvehicles = 2.0\n')  # a sweep's integral float
+    vehicles = load_scenario(sc).traffic.vehicles
+    assert vehicles == 2 and isinstance(vehicles, int)
 
 
 def test_seed_reproduces_everything():
