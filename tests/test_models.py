@@ -317,8 +317,9 @@ def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path, monkeyp
     table = (out / "table_ii.md").read_text()
     assert "reported in the paper, on DDD17" in table and "GEFU@1 CMB (ours)" in table
     # a noise-free test drive (no training samples to fit a scaling on) is scored with the model's own
-    from gefu_sim.data.cache import build_cache
+    from gefu_sim.data.cache import Cache, build_cache
     from gefu_sim.data.protocol import LabelScaling, ProtocolConfig
+    from gefu_sim.policies.specs import load_policy_spec
     from gefu_sim.sensors.inputs import EventScaling
     from test_data import synthetic_recording
 
@@ -341,6 +342,19 @@ def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path, monkeyp
             "--bootstrap", "50")
     assert r.returncode == 0 and "scored on another cache before" in r.stdout
     assert "tiny_cmb" not in (out / "metrics.csv").read_text() and not (out / "predictions_tiny_cmb.csv").exists()
+    # a run cut off halfway on the other cache still names it, so the next run on this one clears its files
+    from gefu_sim.evaluation import open_loop
+
+    def cut_off(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    real, open_loop.predict_split = open_loop.predict_split, cut_off
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            open_loop.evaluate_offline([load_policy_spec(str(twin))], tiny_cache, tmp_path / "ol", progress=False)
+    finally:
+        open_loop.predict_split = real
+    assert json.loads((out / "data.json").read_text())["fingerprint"] == Cache(tiny_cache).fingerprint
     ahead = tmp_path / "ahead.h5"  # labels 100 ms ahead: not what the model learned to predict
     build_cache([tmp_path / "drive_test.hdf5"], ahead, ProtocolConfig(lookahead_ms=100.0), progress=False,
                 scaling=(EventScaling(1.0, 1.0), LabelScaling(0.0, 1.0)))

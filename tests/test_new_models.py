@@ -124,6 +124,26 @@ def test_sequences_never_cross_a_recording_or_split_boundary(tiny_cache):
     assert sequence_rows(ids, 2, 3).tolist() == [2, 2, 2] and sequence_rows(ids, 5, 4).tolist() == [3, 3, 4, 5]
 
 
+def test_a_sequence_never_reads_a_window_from_the_other_stretch_of_the_protocol():
+    """With a 300 ms look-ahead the windows before each boundary are dropped (their labels are
+    in the other stretch); the first training sample after 60 s must not read them as frames."""
+    from types import SimpleNamespace
+
+    from gefu_sim.data.protocol import ProtocolConfig, split_codes
+
+    t = np.round(np.arange(1, 2401) * 0.05, 3)  # two minutes split by the protocol
+    cfg = ProtocolConfig(lookahead_ms=300.0)
+    cache = SimpleNamespace(protocol=cfg, t_s=t, recording=np.zeros(len(t), int), split=split_codes(t, cfg))
+    seg = cache_segments(cache)
+    first_train = int(np.flatnonzero((t > 60) & (cache.split == TRAIN))[0])
+    assert t[first_train] == 60.05
+    rows = sequence_rows(seg, first_train, 4)
+    assert (t[rows] > 60.0 - 1e-9).all()  # not the dropped (59.95, 60.00] window of test time
+    stretch_of = np.floor_divide(t - 0.05 + 1e-9, 60) * 2 + ((t - 0.05) % 60 >= 40 - 1e-9)
+    for i in range(len(t)):  # nowhere does a sequence mix stretches
+        assert len(set(stretch_of[sequence_rows(seg, i, 4)])) == 1
+
+
 def test_sequences_are_cut_where_training_validates():
     """A minute recorded wholly for training validates from 48 s (the last 20 % of its stretch):
     the segments break there, not at the protocol-split recordings' 32 s, so a validation

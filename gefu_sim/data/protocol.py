@@ -72,6 +72,18 @@ def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, c
     return np.isin(split, (TRAIN, DROPPED)) & (phase >= 0.8 * stretch)
 
 
+def protocol_stretch(t_end_s: np.ndarray, recording: np.ndarray, split: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
+    """(N,) int64 over a cache's rows: which stretch of the protocol's split each window covers
+    (2 × its sequence, + 1 for test time) in a recording split by the protocol, 0 in one made
+    wholly for one split. Rows of two stretches never share a K-frame sequence, a window that
+    split_codes dropped at a boundary included."""
+    start = np.asarray(t_end_s, float) - cfg.window_ms / 1000.0
+    sequence = np.floor_divide(start + 1e-9, cfg.sequence_s)
+    test_time = start - sequence * cfg.sequence_s >= cfg.train_s - 1e-9
+    by_protocol = np.isin(recording, np.unique(recording[(split == TEST) | (split == SLOW)]))
+    return np.where(by_protocol, 2 * sequence + test_time, 0).astype(np.int64)
+
+
 def split_codes(t_end_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
     """(N,) split codes of a recording's windows, t_end_s: (N,) each window's end (s from the
     recording's start). TRAIN when the window and its label (lookahead_ms after its end) lie in

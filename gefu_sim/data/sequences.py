@@ -1,7 +1,8 @@
 """Sequences of consecutive windows for models that read several frames (Xu et al.'s FCN-LSTM).
 
-A sequence never crosses a recording, the train/test split, or the training split's validation
-boundary (the last 20 % of each training stretch, `data.protocol.validation_rows`, the rule
+A sequence never crosses a recording, the train/test split (nor the protocol's stretch
+boundaries, where split_codes drops the windows whose look-ahead crosses them), or the training
+split's validation boundary (the last 20 % of each training stretch, `data.protocol.validation_rows`, the rule
 training validates on, so a validation sample never reads training frames): rows
 that may share one carry the same *segment* id. The frames of the sample ending at row i are
 rows i−K+1 … i of its segment; near a segment's start the missing older frames repeat the
@@ -14,14 +15,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from gefu_sim.data.protocol import DROPPED, TRAIN, validation_rows
+from gefu_sim.data.protocol import DROPPED, TRAIN, protocol_stretch, validation_rows
 
 
 def segment_ids(recording: np.ndarray, split: np.ndarray, t_s: np.ndarray, window_s: float,
-                validation: np.ndarray) -> np.ndarray:
+                validation: np.ndarray, stretch: np.ndarray | None = None) -> np.ndarray:
     """(N,) int64: equal ids mark rows of one contiguous stretch of one recording on one side of
     every boundary. Inputs are the cache's per-row arrays, in its row order (time order within a
-    recording); validation: (N,) bool, the rows that validate (data.protocol.validation_rows)."""
+    recording); validation: (N,) bool, the rows that validate (data.protocol.validation_rows);
+    stretch: (N,) the protocol stretch each row covers (data.protocol.protocol_stretch)."""
     n = len(recording)
     train_side = np.isin(split, (TRAIN, DROPPED))
     breaks = np.ones(n, bool)
@@ -29,6 +31,8 @@ def segment_ids(recording: np.ndarray, split: np.ndarray, t_s: np.ndarray, windo
         gap = np.abs(np.diff(t_s) - window_s) > 0.5 * window_s
         breaks[1:] = ((recording[1:] != recording[:-1]) | (train_side[1:] != train_side[:-1])
                       | (validation[1:] != validation[:-1]) | gap)
+        if stretch is not None:
+            breaks[1:] |= stretch[1:] != stretch[:-1]
     return np.cumsum(breaks) - 1
 
 
@@ -46,4 +50,5 @@ def cache_segments(cache) -> np.ndarray:
     """segment_ids of a gefu_sim.data.cache.Cache."""
     p = cache.protocol
     return segment_ids(cache.recording, cache.split, cache.t_s, p.window_ms / 1000.0,
-                       validation_rows(cache.t_s, cache.recording, cache.split, p))
+                       validation_rows(cache.t_s, cache.recording, cache.split, p),
+                       protocol_stretch(cache.t_s, cache.recording, cache.split, p))

@@ -145,6 +145,9 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
                             f"{trained.lookahead_ms:g}")
     out = out_root / Path(data).stem
     _forget_other_data(out, cache.fingerprint, progress)
+    # named before the first prediction file: a run cut off halfway leaves a folder that says
+    # which cache its files are from, so the next run on another one clears them
+    atomic_write_text(out / DATA_FILE, json.dumps({"cache": str(cache_path), "fingerprint": cache.fingerprint}))
     results = {}
     for name, (_spec, model) in models.items():
         idx, pred, gate = predict_split(model, cache, progress=progress)
@@ -160,7 +163,6 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
         results[name] = score(y, pred, cache.recording[idx], condition, cache.protocol.window_ms, n_boot)
     write_metrics(out, results, {name: (spec.strategy, spec.model, model.meta.get("backbone", ""))
                                   for name, (spec, model) in models.items()})
-    atomic_write_text(out / DATA_FILE, json.dumps({"cache": str(cache_path), "fingerprint": cache.fingerprint}))
     from gefu_sim.evaluation.figures import figure_gallery, figure_sequence
 
     figure_sequence(out, cache)

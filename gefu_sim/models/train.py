@@ -74,10 +74,11 @@ def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
 # of its sequences; v1 applied the protocol's 40 s train part to such recordings too, which put
 # 28 of every 60 s (43 % of the training samples) into validation.
 VALIDATION = "last 20% of each training stretch (v2)"
-# How a K-frame model's sequences are cut (data/sequences.py): v2 at the validation boundary
-# above (v1 cut them at the older rule's 32 s). Recorded in every checkpoint; `reproduce`
-# retrains a K-frame model trained under another.
-SEQUENCES = "segments at validation_rows (v2)"
+# How a K-frame model's sequences are cut (data/sequences.py): v3 at the validation boundary
+# above and at the protocol's stretches (v2 had no stretch cut, so a window dropped at a
+# boundary carried test time into the next training sequence; v1 cut at the older rule's 32 s).
+# Recorded in every checkpoint; `reproduce` retrains a K-frame model trained under another.
+SEQUENCES = "segments at validation_rows and protocol_stretch (v3)"
 
 
 def validation_mask(cache: Cache, idx: np.ndarray) -> np.ndarray:
