@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -78,10 +80,10 @@ def _scalar(value: Any, expected: Any, key: str, where: str) -> Any:
     kind = _SCALARS.get(expected if isinstance(expected, str) else getattr(expected, "__name__", ""))
     if kind is None:
         return value
-    number = isinstance(value, int | float) and not isinstance(value, bool)
+    number = isinstance(value, numbers.Real) and not isinstance(value, bool)  # numpy scalars too (not np.bool_)
     if kind is float and number:
         return float(value)
-    if kind is int and number and float(value).is_integer():
+    if kind is int and number and math.isfinite(value) and float(value).is_integer():
         return int(value)
     if isinstance(value, kind) and (kind is not int or not isinstance(value, bool)):
         return value

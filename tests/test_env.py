@@ -91,6 +91,11 @@ def test_an_unknown_scenario_is_named_and_an_integral_float_is_an_int(tmp_path):
     sc.write_text('name = "sc"\ndescription = "x"\n[traffic]\nvehicles = 2.0\n')  # a sweep's integral float
     vehicles = load_scenario(sc).traffic.vehicles
     assert vehicles == 2 and isinstance(vehicles, int)
+    from gefu_sim.config import from_table
+    from gefu_sim.env.scenario import RoadConfig
+
+    road = from_table(RoadConfig, {"seed": np.int64(3), "lane_width_m": np.float32(3.5)}, "[road]")  # numpy scalars
+    assert (road.seed, road.lane_width_m) == (3, 3.5) and type(road.seed) is int
 
 
 def test_seed_reproduces_everything():
