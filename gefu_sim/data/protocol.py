@@ -64,7 +64,7 @@ def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, c
     t_s, recording = np.asarray(t_s, float), np.asarray(recording)
     block = np.floor_divide(t_s, cfg.sequence_s)
     phase = t_s - block * cfg.sequence_s
-    split_by_protocol = np.isin(recording, np.unique(recording[(split == TEST) | (split == SLOW)]))
+    split_by_protocol = _split_by_protocol(recording, split)
     rec_end_s = np.zeros(int(recording.max()) + 1 if len(recording) else 0)
     np.maximum.at(rec_end_s, recording, t_s)
     whole_stretch = np.clip(rec_end_s[recording] - block * cfg.sequence_s, 0.0, cfg.sequence_s)
@@ -72,16 +72,32 @@ def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, c
     return np.isin(split, (TRAIN, DROPPED)) & (phase >= 0.8 * stretch)
 
 
+# Window ends sit on a 1 ms grid: boundaries are compared with a tolerance for float sums.
+_EPS_S = 1e-9
+
+
+def _split_by_protocol(recording: np.ndarray, split: np.ndarray) -> np.ndarray:
+    """(N,) bool: the rows of recordings split by the protocol (they hold test rows), not made
+    wholly for one split."""
+    return np.isin(recording, np.unique(recording[(split == TEST) | (split == SLOW)]))
+
+
+def _window_phase(t_end_s: np.ndarray, cfg: ProtocolConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(sequence index, phase of the window's start in that sequence in s), each (N,), for the
+    windows (t_end − window_ms, t_end]: a window is placed by the time it covers."""
+    start = np.asarray(t_end_s, float) - cfg.window_ms / 1000.0
+    sequence = np.floor_divide(start + _EPS_S, cfg.sequence_s)
+    return sequence, start - sequence * cfg.sequence_s
+
+
 def protocol_stretch(t_end_s: np.ndarray, recording: np.ndarray, split: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
     """(N,) int64 over a cache's rows: which stretch of the protocol's split each window covers
     (2 × its sequence, + 1 for test time) in a recording split by the protocol, 0 in one made
     wholly for one split. Rows of two stretches never share a K-frame sequence, a window that
     split_codes dropped at a boundary included."""
-    start = np.asarray(t_end_s, float) - cfg.window_ms / 1000.0
-    sequence = np.floor_divide(start + 1e-9, cfg.sequence_s)
-    test_time = start - sequence * cfg.sequence_s >= cfg.train_s - 1e-9
-    by_protocol = np.isin(recording, np.unique(recording[(split == TEST) | (split == SLOW)]))
-    return np.where(by_protocol, 2 * sequence + test_time, 0).astype(np.int64)
+    sequence, first = _window_phase(t_end_s, cfg)
+    test_time = first >= cfg.train_s - _EPS_S
+    return np.where(_split_by_protocol(recording, split), 2 * sequence + test_time, 0).astype(np.int64)
 
 
 def split_codes(t_end_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
@@ -92,13 +108,10 @@ def split_codes(t_end_s: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
     (the window ending at 40.00 s covers training time), and no training label is read from
     test time, nor a test label from training time: a look-ahead of 300 ms drops 6 windows of
     50 ms at each boundary."""
-    eps = 1e-9  # window ends sit on a 1 ms grid: compare boundaries with a tolerance for float sums
-    start = np.asarray(t_end_s, float) - cfg.window_ms / 1000.0
-    label = start + (cfg.window_ms + cfg.lookahead_ms) / 1000.0
-    sequence = np.floor_divide(start + eps, cfg.sequence_s) * cfg.sequence_s
-    first, last = start - sequence, label - sequence  # phases in the window's sequence, s
-    train = last <= cfg.train_s + eps
-    test = (first >= cfg.train_s - eps) & (last <= cfg.sequence_s + eps)
+    _, first = _window_phase(t_end_s, cfg)  # phases in the window's sequence, s
+    last = first + (cfg.window_ms + cfg.lookahead_ms) / 1000.0  # the label's
+    train = last <= cfg.train_s + _EPS_S
+    test = (first >= cfg.train_s - _EPS_S) & (last <= cfg.sequence_s + _EPS_S)
     return np.select([train, test], [TRAIN, TEST], DROPPED).astype(np.uint8)
 
 
