@@ -16,20 +16,19 @@ in results/ changes.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from gefu_sim.atomic import atomic_write_text
 from gefu_sim.errors import UserError
 from gefu_sim.reproduce import (
     StageClock,
     _cached_json,
     _log,
-    _sha,
     label_stage,
     results_dir,
     stage_commits,
     study_claims,
+    write_claims,
+    write_open_loop_stamp,
 )
 from gefu_sim.study import StudyConfig, load_study
 
@@ -110,6 +109,7 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     from gefu_sim.evaluation.metrics import INTERVALS
     from gefu_sim.evaluation.open_loop import rescored, write_metrics
     from gefu_sim.report import write_report
+    from gefu_sim.sweep.results import write_summary
 
     study = load_study(study) if isinstance(study, str) else study
     results = results_dir()
@@ -136,16 +136,15 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     # Every check passed: the writes. (A failure from here on is a bug, not bad input.)
     if scored is not None:
         _log(f"open loop: intervals again from the stored predictions ({INTERVALS})")
-        metrics_csv = write_metrics(open_dir, *scored, merge=False)
-        atomic_write_text(open_dir / "stamp.json", json.dumps({**stamp, "intervals": INTERVALS,
-                                                               "metrics": _sha(metrics_csv)}))
+        write_metrics(open_dir, *scored, merge=False)
+        write_open_loop_stamp(open_dir, {**stamp, "intervals": INTERVALS})
     command = f"gefu-sim report --study {study.name}"
     path = write_report(study, cache_path, open_dir, closed, 0.0, f"gefu-sim reproduce --study {study.name}",
                         clock.stages, clock.machine or "unknown (not in timings.json)", results,
                         stage_commits(study, clock), claims=claims, sensors=sensors["rows"], labels=labels,
                         sweeps=sweeps, rewritten_by=command)
-    atomic_write_text(results / "claims.json", json.dumps(claims, indent=1))
+    write_claims(claims)
     for summary in sweeps:
-        atomic_write_text(results / "sweeps" / summary["sweep"] / "summary.json", json.dumps(summary, indent=1, default=float))
+        write_summary(results / "sweeps" / summary["sweep"], summary)
     _log(f"wrote {path}, {results / 'claims.json'} and the sweeps' summaries")
     return path

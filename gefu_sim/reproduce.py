@@ -143,8 +143,13 @@ def open_loop_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> 
     clock.run("open loop", evaluate_offline, [load_policy_spec(n) for n in study.models], cache_path,
               results_dir() / "open_loop", profile=profile_name,
               training_seeds={n: study.seeds_of(n) for n in study.models})
-    atomic_write_text(stamp_path, json.dumps({**stamp, "metrics": _sha(metrics)}))
+    write_open_loop_stamp(out, stamp)
     return out
+
+
+def write_open_loop_stamp(out: Path, stamp: dict) -> None:
+    """out/stamp.json: what the open-loop metrics were made from (`stamp`) and their hash."""
+    atomic_write_text(out / "stamp.json", json.dumps({**stamp, "metrics": _sha(out / "metrics.csv")}))
 
 
 def _sha(path: Path) -> str:
@@ -237,8 +242,13 @@ def study_claims(study: StudyConfig, closed: dict[str, dict]) -> dict:
 def claims_stage(study: StudyConfig, closed: dict[str, dict]) -> dict:
     """results/claims.json (`study_claims`); the report is written from it."""
     claims = study_claims(study, closed)
-    atomic_write_text(results_dir() / "claims.json", json.dumps(claims, indent=1))
+    write_claims(claims)
     return claims
+
+
+def write_claims(claims: dict) -> Path:
+    """results/claims.json."""
+    return atomic_write_text(results_dir() / "claims.json", json.dumps(claims, indent=1))
 
 
 def sweep_stage(study: StudyConfig, clock: StageClock, backend: str = "local") -> list[dict]:

@@ -245,5 +245,10 @@ def write_results(cfg: SweepConfig, closed: dict[str, dict], open_dir: Path | No
     summary = {"sweep": cfg.name, "description": cfg.description, **definition(cfg), "x": cfg.x,
                "x_label": cfg.axis_label, "log_x": cfg.log_x, "policies": list(cfg.all_policies),
                **sweep_verdicts(cfg, closed), "plots": plots, "rows": rows}
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, default=float))
+    write_summary(out, summary)
     return summary
+
+
+def write_summary(out: Path, summary: dict) -> None:
+    """out/summary.json, the sweep's summary (numpy floats as floats)."""
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, default=float))
