@@ -496,8 +496,8 @@ def _claims(claims: dict | None) -> list[str]:
 
 def _skipped_claims(claims: dict) -> str:
     """A sentence on the claims no interval could decide (claims.json's `skipped`), by reason."""
-    ids = {e["id"] for e in claims["claims"]}
-    reasons = [s["reason"] for s in claims.get("skipped", []) if not s["id"].startswith("iqm/") and s["id"] not in ids]
+    # a spec is either decided (an entry) or skipped; the aggregates' skips (iqm/...) are not claims
+    reasons = [s["reason"] for s in claims.get("skipped", []) if not s["id"].startswith("iqm/")]
     if not reasons:
         return ""
     alike = sum("no spread" in r for r in reasons)
