@@ -58,8 +58,8 @@ def block_indices(groups: np.ndarray, block: int, n_boot: int, rng: np.random.Ge
     run = np.repeat(np.arange(len(first)), length)
     n_blocks = -(-n // block)
     start = rng.integers(0, n, (n_boot, n_blocks))
-    offset = (start - first[run[start]])[..., None] + np.arange(block)
-    idx = first[run[start]][..., None] + offset % length[run[start]][..., None]
+    base, span = first[run[start]][..., None], length[run[start]][..., None]  # each start's recording
+    idx = base + (start[..., None] - base + np.arange(block)) % span
     return idx.reshape(n_boot, -1)[:, :n]
 
 
