@@ -19,18 +19,17 @@ from __future__ import annotations
 from pathlib import Path
 
 from gefu_sim.errors import UserError
-from gefu_sim.reproduce import (
+from gefu_sim.reproduce import label_stage, study_claims
+from gefu_sim.study import StudyConfig, load_study
+from gefu_sim.study_store import (
     StageClock,
-    _cached_json,
-    _log,
-    label_stage,
+    cached_json,
+    log,
     results_dir,
     stage_commits,
-    study_claims,
     write_claims,
     write_open_loop_stamp,
 )
-from gefu_sim.study import StudyConfig, load_study
 
 
 def _fix(study: StudyConfig) -> str:
@@ -49,7 +48,7 @@ def stored_closed_loop(study: StudyConfig) -> dict[str, dict]:
         for seed in study.seeds_of(name):
             label = seed_name(name, seed)
             path = out / f"{label}.json"
-            stored = _cached_json(path)
+            stored = cached_json(path)
             if stored is None:
                 raise UserError(f"{path}: no stored closed-loop result of {label}; {_fix(study)}")
             driven = (stored.get("episodes"), stored.get("seed"), stored.get("seconds"),
@@ -75,13 +74,13 @@ def restated_sweep(study: StudyConfig, name: str) -> dict:
 
     cfg = study_sweep(study, name)
     folder, _ = sweep_dirs(cfg)
-    summary = _cached_json(folder / "summary.json")
+    summary = cached_json(folder / "summary.json")
     if summary is None:
         raise UserError(f"{folder / 'summary.json'}: sweep {name} has no stored summary; {_fix(study)}")
     closed = {}
     for p in cfg.all_policies:
         path = folder / "closed_loop" / f"{p}.json"
-        closed[p] = _cached_json(path)
+        closed[p] = cached_json(path)
         if closed[p] is None:
             raise UserError(f"{path}: sweep {name} has no stored closed-loop result of {p}; {_fix(study)}")
     changed = [k for k, v in definition(cfg).items() if summary.get(k) != v]
@@ -99,7 +98,7 @@ def _cache(study: StudyConfig) -> Path:
         raise UserError(f"{path} is out of date with its recordings or protocol, so it is not the data the stored "
                         f"results came from; {_fix(study)}")
     if not path.exists():
-        _log(f"data ({study.profile}): record and build the cache the report describes")
+        log(f"data ({study.profile}): record and build the cache the report describes")
     return sim_cache(study.profile)
 
 
@@ -114,7 +113,7 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     study = load_study(study) if isinstance(study, str) else study
     results = results_dir()
     closed = stored_closed_loop(study)  # the cheap checks first: a missing result fails before any recording
-    sensors = _cached_json(results / "sensors.json")
+    sensors = cached_json(results / "sensors.json")
     if sensors is None or sensors.get("stamp", {}).get("conditions") != list(study.conditions):
         raise UserError(f"{results / 'sensors.json'}: no stored sensor table of the study's conditions; {_fix(study)}")
     sweeps = [restated_sweep(study, name) for name in study.sweeps]
@@ -125,7 +124,7 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     open_dir = results / "open_loop" / cache_path.stem
     if not (open_dir / "metrics.csv").exists():
         raise UserError(f"{open_dir / 'metrics.csv'}: no stored open-loop metrics; {_fix(study)}")
-    stamp = _cached_json(open_dir / "stamp.json") or {}
+    stamp = cached_json(open_dir / "stamp.json") or {}
     stale_intervals = stamp.get("intervals") != INTERVALS
     try:
         claims = study_claims(study, closed)
@@ -135,7 +134,7 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
         raise UserError(f"{exc}; {_fix(study)}") from None
     # Every check passed: the writes. (A failure from here on is a bug, not bad input.)
     if scored is not None:
-        _log(f"open loop: intervals again from the stored predictions ({INTERVALS})")
+        log(f"open loop: intervals again from the stored predictions ({INTERVALS})")
         write_metrics(open_dir, *scored, merge=False)
         write_open_loop_stamp(open_dir, {**stamp, "intervals": INTERVALS})
     command = f"gefu-sim report --study {study.name}"
@@ -146,5 +145,5 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     write_claims(claims)
     for summary in sweeps:
         write_summary(results / "sweeps" / summary["sweep"], summary)
-    _log(f"wrote {path}, {results / 'claims.json'} and the sweeps' summaries")
+    log(f"wrote {path}, {results / 'claims.json'} and the sweeps' summaries")
     return path

@@ -14,82 +14,30 @@ interrupted run resumes where it stopped. Stage wall times go to results/timings
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from pathlib import Path
 
 from gefu_sim.atomic import atomic_write_text
-from gefu_sim.config import ConfigError, load_json
 from gefu_sim.conventions import DEFAULT_ENVS
 from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
 from gefu_sim.machine import machine_line
-from gefu_sim.models.checkpoint import git_commit, read_meta
+from gefu_sim.models.checkpoint import read_meta
 from gefu_sim.models.profiles import get_profile
-from gefu_sim.paths import workspace
 from gefu_sim.pipeline import checkpoint_staleness, policy_fingerprint, sim_cache, sim_cache_is_current
 from gefu_sim.policies.base import make_policy, seed_name
 from gefu_sim.policies.specs import load_policy_spec
 from gefu_sim.study import StudyConfig, load_study
-
-
-def _log(msg: str) -> None:
-    print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
-
-
-def results_dir() -> Path:
-    return workspace() / "results"
-
-
-def _cached_json(path: Path) -> dict | None:
-    """A stage's stored JSON, or None when it is missing or unreadable: a cache that cannot be
-    read is recomputed (and said so), never trusted and never a traceback."""
-    if not path.exists():
-        return None
-    try:
-        value = load_json(path, "it is recomputed")
-    except ConfigError as exc:
-        _log(str(exc))
-        return None
-    return value if isinstance(value, dict) else None
-
-
-class StageClock:
-    """Wall time of every stage that did work, kept in results/timings.json across runs, so
-    a rerun that finds most stages current still reports what the whole study cost."""
-
-    def __init__(self, path: Path, study_name: str) -> None:
-        self.path = path
-        old = _cached_json(path) or {}
-        same = old.get("study") == study_name
-        self.stages: dict[str, float] = old.get("stages", {}) if same else {}
-        self.commits: dict[str, str] = old.get("commits", {}) if same else {}  # the code each stage ran
-        self.machine: str | None = old.get("machine") if same else None  # where the stages last ran
-        self.study_name = study_name
-
-    def record(self, stage: str, seconds: float) -> None:
-        self.stages[stage] = round(seconds, 1)
-        self.commits[stage] = git_commit()
-        self.machine = machine_line()
-        atomic_write_text(self.path, json.dumps({"study": self.study_name, "machine": self.machine,
-                                                 "stages": self.stages, "commits": self.commits}, indent=1))
-
-    def run(self, stage: str, fn, *args, **kwargs):
-        t0 = time.perf_counter()
-        out = fn(*args, **kwargs)
-        self.record(stage, time.perf_counter() - t0)
-        return out
-
-
-def stage_commits(study: StudyConfig, clock: StageClock) -> list[str]:
-    """The commits whose code produced the results: from the stage clock and the checkpoints."""
-    commits = set(clock.commits.values())
-    for name in study.models:
-        for seed in study.seeds_of(name):
-            path = load_policy_spec(name).checkpoint_path(study.profile, training_seed=seed)
-            if path.exists():
-                commits.add(str(read_meta(path).get("git_commit", "unknown")))
-    return sorted(commits)
+from gefu_sim.study_store import (
+    StageClock,
+    cached_json,
+    log,
+    results_dir,
+    sha16,
+    stage_commits,
+    write_claims,
+    write_open_loop_stamp,
+)
 
 
 def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None:
@@ -109,9 +57,9 @@ def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None
             sequences_ok = spec.sequence_frames == 1 or meta.get("sequences") == SEQUENCES
             if meta and checkpoint_staleness(spec, profile_name, seed) is None and meta.get("seed") == seed \
                     and meta.get("profile") == profile.to_dict() and meta.get("validation") == VALIDATION and sequences_ok:
-                _log(f"train {label}: up to date ({path.name})")
+                log(f"train {label}: up to date ({path.name})")
                 continue
-            _log(f"train {label} ({profile_name}, seed {seed})")
+            log(f"train {label} ({profile_name}, seed {seed})")
             clock.run(f"train {label}", train_policy, spec, cache_path, profile, path, seed=seed)
     for name in study.baselines:
         spec = load_policy_spec(name)
@@ -119,9 +67,9 @@ def train_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> None
             continue
         path = spec.checkpoint_path()
         if path.exists():
-            _log(f"baseline {name}: up to date")
+            log(f"baseline {name}: up to date")
             continue
-        _log(f"baseline {name}")
+        log(f"baseline {name}")
         clock.run(f"train {name}", train_baseline, spec.obs, path, curve_dir=results_dir() / "closed_loop")
 
 
@@ -136,24 +84,15 @@ def open_loop_stage(study: StudyConfig, cache_path: Path, clock: StageClock) -> 
     stamp_path, metrics = out / "stamp.json", out / "metrics.csv"
     # The stamp also holds the metrics file's hash: a metrics.csv replaced since (a checkout of
     # older results, say) no longer matches, and the stage runs again.
-    if metrics.exists() and _cached_json(stamp_path) == {**stamp, "metrics": _sha(metrics)}:
-        _log("open loop: up to date")
+    if metrics.exists() and cached_json(stamp_path) == {**stamp, "metrics": sha16(metrics)}:
+        log("open loop: up to date")
         return out
-    _log("open loop: " + ", ".join(study.models))
+    log("open loop: " + ", ".join(study.models))
     clock.run("open loop", evaluate_offline, [load_policy_spec(n) for n in study.models], cache_path,
               results_dir() / "open_loop", profile=profile_name,
               training_seeds={n: study.seeds_of(n) for n in study.models})
     write_open_loop_stamp(out, stamp)
     return out
-
-
-def write_open_loop_stamp(out: Path, stamp: dict) -> None:
-    """out/stamp.json: what the open-loop metrics were made from (`stamp`) and their hash."""
-    atomic_write_text(out / "stamp.json", json.dumps({**stamp, "metrics": _sha(out / "metrics.csv")}))
-
-
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
 def closed_loop_stage(study: StudyConfig, clock: StageClock, backend: str = "local",
@@ -182,9 +121,9 @@ def closed_loop_stage(study: StudyConfig, clock: StageClock, backend: str = "loc
                                           videos=[s for s in study.scenarios if f"{policy.name}_{s}" in REPORT_VIDEOS])
             if result["episodes_run"]:
                 clock.record(f"closed loop {policy.name}", time.perf_counter() - t0)
-                _log(f"closed loop {policy.name}: {result['episodes_run']} episodes driven")
+                log(f"closed loop {policy.name}: {result['episodes_run']} episodes driven")
             else:
-                _log(f"closed loop {policy.name}: up to date ({result['episodes_stored']} episodes in the store)")
+                log(f"closed loop {policy.name}: up to date ({result['episodes_stored']} episodes in the store)")
             results[policy.name] = result
     finally:
         if pool is not None:
@@ -209,11 +148,11 @@ def sensor_stage(study: StudyConfig, clock: StageClock) -> list[dict]:
 
     path = results_dir() / "sensors.json"
     stamp = {"simulator_version": SIMULATOR_VERSION, "conditions": list(study.conditions)}
-    cached = _cached_json(path)
+    cached = cached_json(path)
     if cached is not None and cached.get("stamp") == stamp:
-        _log("sensor table: up to date")
+        log("sensor table: up to date")
         return cached["rows"]
-    _log("sensor table: " + ", ".join(study.conditions))
+    log("sensor table: " + ", ".join(study.conditions))
     rows = clock.run("sensor table", sensor_table, list(study.conditions))
     atomic_write_text(path, json.dumps({"stamp": stamp, "rows": rows}, indent=1, default=float))
     return rows
@@ -246,11 +185,6 @@ def claims_stage(study: StudyConfig, closed: dict[str, dict]) -> dict:
     return claims
 
 
-def write_claims(claims: dict) -> Path:
-    """results/claims.json."""
-    return atomic_write_text(results_dir() / "claims.json", json.dumps(claims, indent=1))
-
-
 def sweep_stage(study: StudyConfig, clock: StageClock, backend: str = "local") -> list[dict]:
     """The study's named sweeps (gefu_sim/sweep/) with its checkpoints; each resumes from its
     store, so a finished sweep costs only the reading of its tables."""
@@ -260,7 +194,7 @@ def sweep_stage(study: StudyConfig, clock: StageClock, backend: str = "local") -
     summaries = []
     for name in study.sweeps:
         cfg = study_sweep(study, name)
-        _log(f"sweep {name}: {cfg.param} over {len(cfg.values)} values, {cfg.closed_loop.episodes} episodes each")
+        log(f"sweep {name}: {cfg.param} over {len(cfg.values)} values, {cfg.closed_loop.episodes} episodes each")
         t0 = time.perf_counter()
         summary = run_sweep(cfg, results_dir() / "sweeps", backend=backend, build=False)
         if summary["episodes_run"]:  # a rerun that only rewrote the tables keeps the first run's time
@@ -278,17 +212,17 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
     t0 = time.perf_counter()
     results = results_dir()
     clock = StageClock(results / "timings.json", study.name)
-    _log(machine_line())
+    log(machine_line())
     from gefu_sim.models.train import default_device, use_bf16
 
     if not use_bf16(get_profile(study.profile), default_device()):  # the device train_policy picks
-        _log("the models train in fp32 here (no bf16 matmul: AMX/AVX512-bf16), about 2.2x slower than on "
+        log("the models train in fp32 here (no bf16 matmul: AMX/AVX512-bf16), about 2.2x slower than on "
              "the CPU the quick study's 150-minute budget is for (README, Results)")
     if sim_cache_is_current(study.profile):
-        _log(f"data ({study.profile}): up to date")
+        log(f"data ({study.profile}): up to date")
         cache_path = sim_cache(study.profile)
     else:
-        _log(f"data ({study.profile}): record and build the cache")
+        log(f"data ({study.profile}): record and build the cache")
         cache_path = clock.run("data", sim_cache, study.profile)
     labels = label_stage(study)
     train_stage(study, cache_path, clock)
@@ -304,5 +238,5 @@ def reproduce(study: StudyConfig | str = "quick", command: str = "gefu-sim repro
     path = write_report(study, cache_path, open_dir, closed, time.perf_counter() - t0, command, clock.stages,
                         machine_line(), results, stage_commits(study, clock), claims=claims, sensors=sensors,
                         labels=labels, sweeps=sweeps)
-    _log(f"wrote {path}")
+    log(f"wrote {path}")
     return path

@@ -14,8 +14,8 @@ from gefu_sim.data.cache import build_cache
 from gefu_sim.data.protocol import ProtocolConfig
 from gefu_sim.evaluation.closed_loop import DEFAULT_SCENARIOS, TRACK_SCENARIOS
 from gefu_sim.report import write_report
-from gefu_sim.reproduce import StageClock
 from gefu_sim.study import load_study
+from gefu_sim.study_store import StageClock
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_data import synthetic_recording  # noqa: E402
@@ -152,7 +152,7 @@ def test_stage_clock_keeps_earlier_stages_and_resets_on_another_profile(tmp_path
 
 @pytest.mark.parametrize("text", ["", "{not json", "[1, 2]"])
 def test_unreadable_stage_files_are_recomputed_not_a_traceback(tmp_path, capsys, text):
-    from gefu_sim.reproduce import _cached_json
+    from gefu_sim.study_store import cached_json as _cached_json
 
     path = tmp_path / "timings.json"
     path.write_text(text)
