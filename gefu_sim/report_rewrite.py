@@ -40,9 +40,18 @@ def stored_closed_loop(study: StudyConfig) -> dict[str, dict]:
     """Every policy's and training seed's closed-loop result as the study's last run stored it.
     A missing one, one driven over other episodes than the study names, or one with episodes
     missing (an interrupted run) is a UserError naming the fix: only `reproduce` drives."""
+    from gefu_sim.env.scenario import load_scenario
+    from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
+    from gefu_sim.evaluation.store import settings_fingerprint
     from gefu_sim.policies.base import seed_name
 
     plan, out = study.closed_loop, results_dir() / "closed_loop"
+    # today's episode settings: a result driven under another scenario content, intervention rule,
+    # rollout or simulator version describes another experiment than today's code would run
+    today = {}
+    for given in study.scenarios:
+        sc = load_scenario(given)
+        today[sc.name] = settings_fingerprint(sc, INTERVENTION_OFFSET_M)
     results = {}
     for name in study.policies:
         for seed in study.seeds_of(name):
@@ -57,6 +66,11 @@ def stored_closed_loop(study: StudyConfig) -> dict[str, dict]:
             if driven != wanted:
                 raise UserError(f"{path}: driven as (episodes, seed, seconds, conditions) = {driven}, the study "
                                 f"{study.name} asks {wanted}; {_fix(study)}")
+            stale = sorted(k for k, v in today.items() if (stored.get("settings_fp") or {}).get(k) != v)
+            if stale:
+                raise UserError(f"{path}: driven under other settings than today's in {', '.join(stale)} (the "
+                                f"scenario, the intervention rule, or the rollout's or simulator's version has "
+                                f"changed since); {_fix(study)}")
             if stored.get("episodes_stored") != stored.get("episodes_requested"):
                 raise UserError(f"{path}: {stored.get('episodes_stored')} of {stored.get('episodes_requested')} "
                                 f"episodes stored (an interrupted run); {_fix(study)}")

@@ -143,7 +143,7 @@ def label_stage(study: StudyConfig) -> list[dict]:
 def sensor_stage(study: StudyConfig, clock: StageClock) -> list[dict]:
     """results/sensors.json: what each condition does to each sensor (gefu_sim/realism/
     sensor_table.py), redone when the simulator version or the conditions change."""
-    from gefu_sim.data.collect import SIMULATOR_VERSION
+    from gefu_sim.env.version import SIMULATOR_VERSION
     from gefu_sim.realism.sensor_table import sensor_table
 
     path = results_dir() / "sensors.json"

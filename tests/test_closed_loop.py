@@ -29,7 +29,8 @@ def test_metrics_on_a_hand_made_trajectory():
     traj = {
         "offset_m": np.array([0.0, 0.5, 1.0, -0.5]),
         "lane_width_m": np.full(4, 3.5),  # the car (2 m wide) has 0.75 m each side
-        "distance_m": np.array([0.0, 10.0, 20.0, 30.0]),
+        "distance_m": np.array([10.0, 20.0, 30.0, 40.0]),
+        "start_distance_m": 0.0,  # the first step's 10 m count
         "intervention": np.array([False, False, True, False]),
         "departure": np.array(["", "", "offset", ""]),
         "wheel_deg": np.array([0.0, 10.0, -10.0, 0.0]),
@@ -40,7 +41,7 @@ def test_metrics_on_a_hand_made_trajectory():
     assert m["rms_offset_m"] == pytest.approx(np.sqrt((0 + 0.25 + 1 + 0.25) / 4))
     assert m["sdlp_m"] == pytest.approx(np.std([0, 0.5, 1.0, -0.5]))
     assert m["in_lane_pct"] == pytest.approx(75.0)
-    assert m["lane_departures_per_km"] == pytest.approx(1 / 0.03)
+    assert m["lane_departures_per_km"] == pytest.approx(1 / 0.04) and m["distance_m"] == 40.0
     assert m["autonomy_pct"] == pytest.approx(100 * (1 - 6 * 1 / 2.0))
     assert m["steering_smoothness_deg_per_s"] == pytest.approx((10 + 20 + 10) / 3 / dt)
     assert m["expert_rmse_deg"] == pytest.approx(np.sqrt((0 + 25 + 400 + 0.25) / 4))
@@ -48,16 +49,17 @@ def test_metrics_on_a_hand_made_trajectory():
     assert m["survival_s"] == 2.0 and m["completion_pct"] == 100.0 and m["offroad"] == 0.0
     traj["departure"] = np.array(["", "offroad", "", ""])
     m = episode_metrics(traj, dt)
-    assert m["offroad"] == 1.0 and m["survival_s"] == 0.5 and m["completion_pct"] == pytest.approx(100 * 10 / 30)
+    # detected at the end of step 1: survived to 1.0 s, 20 of the 40 m
+    assert m["offroad"] == 1.0 and m["survival_s"] == 1.0 and m["completion_pct"] == pytest.approx(50.0)
     agg = aggregate([{"x": 1.0}, {"x": 3.0}])
     assert agg["x"]["mean"] == 2.0 and agg["x"]["lo"] == pytest.approx(2 - 12.7062047 * np.sqrt(2) / np.sqrt(2))
     # A car that never moved (held at a standstill): per-distance scores are undefined, not 0 or 10⁹ per km
-    traj["distance_m"], traj["departure"] = np.zeros(4), np.array(["", "", "offset", ""])
+    traj["distance_m"], traj["start_distance_m"], traj["departure"] = np.zeros(4), 0.0, np.array(["", "", "offset", ""])
     m = episode_metrics(traj, dt)
     assert math.isnan(m["lane_departures_per_km"]) and math.isnan(m["completion_pct"]) and m["distance_m"] == 0.0
     assert aggregate([m, {**m, "completion_pct": 100.0}])["completion_pct"]["mean"] == 100.0  # NaN left out
     with pytest.raises(ValueError, match="no steps"):
-        episode_metrics({k: v[:0] for k, v in traj.items()}, dt)
+        episode_metrics({k: v if k == "start_distance_m" else v[:0] for k, v in traj.items()}, dt)
 
 
 def test_env_control_converts_wheel_angles_with_the_sign_convention():
@@ -335,3 +337,27 @@ def test_rank_correlation_matches_scipy():
     a = rng.integers(0, 5, 40).astype(float)  # with ties
     b = a + rng.normal(0, 2, 40)
     assert spearman(a, b) == pytest.approx(spearmanr(a, b).statistic)
+
+
+def test_compare_refuses_policies_that_drove_different_episodes(tmp_path):
+    """Side by side only what was driven alike: the same seeds, seconds and settings per scenario."""
+    from gefu_sim.errors import UserError
+    from gefu_sim.evaluation.compare import compare
+
+    cell = {"mean": 1.0, "lo": 0.5, "hi": 1.5, "n": 2}
+
+    def result(seeds, seconds=15.0, settings="s1"):
+        metrics = ("autonomy_pct", "mean_abs_offset_m", "in_lane_pct", "offroad_rate", "completion_pct")
+        return {"intervals": {"day": dict.fromkeys(metrics, cell)},
+                "per_episode": [{"scenario": "day", "seed": k} for k in seeds], "seconds": seconds,
+                "settings_fp": {"day": settings}}
+
+    for name, r in {"a": result([100, 101]), "b": result([100, 101]), "c": result([200, 201, 202]),
+                    "d": result([100, 101], settings="s2")}.items():
+        (tmp_path / f"{name}.json").write_text(json.dumps(r))
+    compare(["a", "b"], tmp_path)
+    assert (tmp_path / "compare.md").exists()
+    with pytest.raises(UserError, match=r"a and c drove different day episodes \(seeds differ: \[100, 101\] at 15.0 s"):
+        compare(["a", "c"], tmp_path)
+    with pytest.raises(UserError, match=r"a and d drove different day episodes \(settings differ"):
+        compare(["a", "d"], tmp_path)

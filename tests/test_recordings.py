@@ -164,7 +164,7 @@ def test_recordings_of_an_older_simulator_are_not_current(tmp_path):
     fingerprint hashes files, not the code that made them)."""
     import h5py
 
-    from gefu_sim.data.collect import SIMULATOR_VERSION
+    from gefu_sim.env.version import SIMULATOR_VERSION
     from gefu_sim.pipeline import recording_is_current
 
     for version, current in ((SIMULATOR_VERSION, True), (SIMULATOR_VERSION - 1, False), (None, False)):

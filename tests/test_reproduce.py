@@ -281,10 +281,15 @@ def _stored_study(study, monkeypatch, machine="machine of the run"):
     cfg = dataclasses.replace(load_study("quick"), models=tuple(RMSE), baselines=("straight",), training_seeds=(0,),
                               single_seed_models=(), sweeps=())
     plan = cfg.closed_loop
+    from gefu_sim.env.scenario import load_scenario
+    from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
+    from gefu_sim.evaluation.store import settings_fingerprint
+
+    settings = {sc: settings_fingerprint(load_scenario(sc), INTERVENTION_OFFSET_M) for sc in cfg.scenarios}
     closed = {}
     for p, r in results.items():
         closed[p] = {**r, "episodes": plan.episodes, "seed": plan.seed, "seconds": plan.seconds,
-                     "scenarios": {sc: {} for sc in cfg.scenarios}}
+                     "scenarios": {sc: {} for sc in cfg.scenarios}, "settings_fp": settings}
         (work / "results" / "closed_loop" / f"{p}.json").write_text(json.dumps(closed[p]))
     shutil.copy(root / "closed_loop" / "compare.md", work / "results" / "closed_loop" / "compare.md")
     shutil.copytree(open_dir, work / "results" / "open_loop" / "sim_quick")
@@ -329,6 +334,10 @@ def test_the_report_is_rewritten_from_the_stored_results_alone(study, monkeypatc
          "episodes_requested": 16})), "cmb.json: 3 of 16 episodes stored (an interrupted run)"),
     (lambda w: (w / "results" / "closed_loop" / "aps.json").write_text(json.dumps({"episodes": 1, "seed": 100})),
      "aps.json: driven as (episodes, seed, seconds, conditions) = (1, 100, None, []), the study quick asks"),
+    (lambda w: (w / "results" / "closed_loop" / "dvs.json").write_text(json.dumps(
+        {**json.loads((w / "results" / "closed_loop" / "dvs.json").read_text()), "settings_fp": {"night": "0" * 16}})),
+     "dvs.json: driven under other settings than today's in day, dusk, fast, fog, glare, night, stop_and_go, "
+     "tunnel (the scenario, the intervention rule, or the rollout's or simulator's version has changed since)"),
     (lambda w: (w / "results" / "sensors.json").write_text("{not json"),
      "sensors.json: no stored sensor table of the study's conditions; run `gefu-sim reproduce --study quick`"),
     (lambda w: (w / "results" / "open_loop" / "sim_quick" / "metrics.csv").unlink(),

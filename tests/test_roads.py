@@ -115,6 +115,7 @@ def drive(name: str, policy: str, seconds: float, seed: int = EVALUATION_SEED) -
     u = env.unwrapped
     traj = {k: [] for k in ("offset_m", "lane_width_m", "distance_m", "intervention", "departure", "wheel_deg",
                             "expert_wheel_deg")}
+    traj["start_distance_m"] = info["distance_m"]
     done = False
     while not done:
         expert_deg = info["expert_steering_wheel_deg"]

@@ -37,13 +37,9 @@ from gefu_sim.data.writer import RawWriter
 from gefu_sim.env.expert import NoiseInjector
 from gefu_sim.env.registration import make_env
 from gefu_sim.env.scenario import load_scenario
+from gefu_sim.env.version import SIMULATOR_VERSION
 
 DEVICE_ORIGIN_US = 5_000_000
-# Bumped whenever the simulator's output changes (a recording made before is re-recorded by
-# the pipeline): 2 = issue 14's realism fixes (blur, DVS bandwidth, tunnel shading, expert,
-# seeding and timing); 3 = study v2's winding country roads (clothoid transitions, speed-scaled
-# radii, short straights).
-SIMULATOR_VERSION = 3
 HOST_EPOCH_US = 1_700_000_000_000_000  # a fixed host clock origin: recordings are reproducible
 
 # One independent random stream per source; new sources go at the end so that the existing

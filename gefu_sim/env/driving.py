@@ -25,7 +25,14 @@ from highway_env.envs.lane_keeping_env import LaneKeepingEnv
 from highway_env.envs.racetrack_env import RacetrackEnv
 
 from gefu_sim.config import ConfigError
-from gefu_sim.conventions import MAX_EPISODE_S, highway_rad_from_wheel_deg, kmh_from_mps, wheel_deg_from_highway_rad, wrap_angle
+from gefu_sim.conventions import (
+    MAX_EPISODE_S,
+    STEERING_RANGE_RAD,
+    highway_rad_from_wheel_deg,
+    kmh_from_mps,
+    wheel_deg_from_highway_rad,
+    wrap_angle,
+)
 from gefu_sim.env.country_road import EGO_LANE, CountryRoadEnv
 from gefu_sim.env.expert import course_rad, expert_steering_rad, lane_curvature, road_steering_rad
 from gefu_sim.env.route import ReferenceRoute
@@ -40,9 +47,6 @@ from gefu_sim.render.scenery import VehicleSnapshot
 from gefu_sim.render.topdown import TopdownRenderer
 from gefu_sim.render.world import generate_world, in_tunnel
 from gefu_sim.sensors.events import EVENT_DTYPE
-
-# Steering range (road-wheel rad) per task: about 1.5× what its tightest curve needs.
-STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}
 
 
 def country_road_config(sc: Scenario) -> dict:
@@ -213,6 +217,7 @@ class GefuDrivingEnv(gym.Env):
                 info["intervention"] = True
                 info["departure"] = "crash" if info["crashed"] else ("offroad" if not info["on_road"] else "offset")
                 self.recenter()
+                obs = self._after_recenter(obs, info)
                 terminated = False
         truncated = self.steps >= sc.max_steps and not terminated
         self._last = (obs, info)
@@ -249,12 +254,30 @@ class GefuDrivingEnv(gym.Env):
         v.position = np.asarray(self.route.lane.position(s, 0.0), dtype=np.float64)
         v.heading = self.route.lane.heading_at(s)
         v.crashed = False
+        v.impact = None  # else the next sub-step applies the collision's impact again: a second "crash"
         if hasattr(v, "lateral_speed"):
             v.lateral_speed = 0.0
             v.yaw_rate = 0.0
         self.interventions += 1
 
     # ------------------------------------------------------------------ internals
+    # What the policy reads from info to choose its next action; after an intervention these are
+    # those of the re-centred car, while the rest of info (offset, departure, distance) stays the
+    # step's outcome, which the metrics score.
+    _POLICY_INFO = ("expert_action", "expert_steering_wheel_deg", "road_steering_wheel_deg", "heading_error_rad",
+                    "state", "events")
+
+    def _after_recenter(self, obs: dict[str, np.ndarray], info: dict) -> dict[str, np.ndarray]:
+        """The observation after an intervention re-centred the car: its sensors restart on the
+        new view, like at an episode's start (the APS captures it; the DVS memorises it and
+        reports no events, rather than the burst a 1 m teleport would fire, which only the event
+        models would see), and info's policy-facing fields are updated in place."""
+        if self.sensors:
+            obs = self.rig.reset(self._render_frame(), self.t_us)
+        after = self._info(np.zeros(0, EVENT_DTYPE))
+        info.update({k: after[k] for k in self._POLICY_INFO if k in after})
+        return obs
+
     def _blank_obs(self) -> dict[str, np.ndarray]:
         """Zero images, for sensors=False (state-based RL)."""
         return {k: np.zeros(space.shape, np.uint8) for k, space in self.observation_space.spaces.items()}

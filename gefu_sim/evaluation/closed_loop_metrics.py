@@ -18,8 +18,11 @@ INTERVENTION_PENALTY_S = 6.0  # Bojarski et al. 2016
 
 def episode_metrics(traj: dict[str, np.ndarray], dt_s: float) -> dict[str, float]:
     """traj: per policy step, arrays of equal length:
-    offset_m (ISO), lane_width_m, distance_m (along the route), intervention (bool),
-    departure ("offroad", "crash", "offset" or ""), wheel_deg (commanded), expert_wheel_deg.
+    offset_m (ISO), lane_width_m, distance_m (along the route, at the step's end), intervention
+    (bool), departure ("offroad", "crash", "offset" or ""), wheel_deg (commanded),
+    expert_wheel_deg; and start_distance_m, the route distance at the reset (so the first step's
+    travel counts). Step i ends at (i + 1)·dt_s: an off-road or crash event detected there ends
+    survival at that time.
     Per-distance scores (departures per km, route completion) are NaN for a car that never moved:
     they are undefined there, not 0 or 10⁹ (aggregation leaves NaN out)."""
     off = np.asarray(traj["offset_m"], float)
@@ -31,12 +34,13 @@ def episode_metrics(traj: dict[str, np.ndarray], dt_s: float) -> dict[str, float
     in_lane = np.abs(off) <= half_free
     departures = int(np.sum(in_lane[:-1] & ~in_lane[1:]) + (0 if in_lane[0] else 1))
     dist = np.asarray(traj["distance_m"], float)
-    travelled = float(dist[-1] - dist[0]) if n > 1 else 0.0
+    start = float(traj["start_distance_m"])
+    travelled = float(dist[-1] - start)
     departure = np.asarray(traj["departure"]).astype(str)
     fatal = np.flatnonzero((departure == "offroad") | (departure == "crash"))
-    first = int(fatal[0]) if fatal.size else n
-    survival = first * dt_s if fatal.size else elapsed
-    completed = float(dist[min(first, n - 1)] - dist[0]) if n > 1 else 0.0
+    first = int(fatal[0]) if fatal.size else n - 1
+    survival = (first + 1) * dt_s
+    completed = float(dist[first] - start)
     wheel = np.asarray(traj["wheel_deg"], float)
     expert = np.asarray(traj["expert_wheel_deg"], float)
     turning = np.abs(expert) > 1.0

@@ -24,6 +24,30 @@ def load_results(names: list[str], out_dir: Path) -> dict[str, dict]:
     return results
 
 
+def _driven(result: dict, scenario: str) -> tuple:
+    """What a result's episodes of one scenario were: (seeds, seconds, settings fingerprint)."""
+    seeds = sorted(int(r["seed"]) for r in result.get("per_episode", []) if r.get("scenario") == scenario)
+    return seeds, result.get("seconds"), (result.get("settings_fp") or {}).get(scenario)
+
+
+def check_paired(results: dict[str, dict], scenarios) -> None:
+    """Side by side, policies must have driven the same episodes: per scenario the same seeds,
+    episode length and settings (scenario content, intervention rule, rollout and simulator
+    versions). Else the table would compare different roads; a UserError names the first pair.
+    A policy that did not drive a scenario leaves its cells empty."""
+    for s in scenarios:
+        drove = {name: _driven(r, s) for name, r in results.items() if _driven(r, s)[0]}
+        if not drove:
+            continue
+        first, want = next(iter(drove.items()))
+        for name, got in drove.items():
+            if got != want:
+                what = [k for k, a, b in zip(("seeds", "seconds", "settings"), want, got) if a != b]
+                raise UserError(f"{first} and {name} drove different {s} episodes ({', '.join(what)} differ: "
+                                f"{want[0]} at {want[1]} s against {got[0]} at {got[1]} s); evaluate them with the same "
+                                f"--scenarios, --episodes, --seed and --seconds to compare them")
+
+
 def compare(names: list[str], out_dir: Path, scenarios=None, stem: str = "compare") -> dict:
     """out_dir/<stem>.md (table) and <stem>.png (bars with 95 % intervals) of the named
     policies' results over `scenarios` (default: those in the first policy's results)."""
@@ -34,6 +58,7 @@ def compare(names: list[str], out_dir: Path, scenarios=None, stem: str = "compar
 
     results = load_results(names, out_dir)
     scenarios = list(scenarios or next(iter(results.values()))["intervals"])
+    check_paired(results, scenarios)
     lines = ["| scenario | metric | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
     for s in scenarios:
         for key, title in METRICS:

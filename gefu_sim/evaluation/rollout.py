@@ -14,7 +14,7 @@ from collections.abc import Iterator
 import cv2
 import numpy as np
 
-from gefu_sim.env.driving import STEERING_RANGE_RAD
+from gefu_sim.conventions import STEERING_RANGE_RAD
 from gefu_sim.env.scenario import Scenario
 from gefu_sim.evaluation.closed_loop_metrics import episode_metrics
 from gefu_sim.evaluation.pool import EnvPool, halves_take_turns
@@ -118,6 +118,8 @@ def _round(policy, scs, control, steps, pool, obs, infos, frames, on_step) -> li
     for p, h in zip(copies, halves):
         p.reset(control, len(h))
     traj = [defaultdict(list) for _ in range(m)]
+    for i, t in enumerate(traj):  # where each car starts: its first step's travel counts too
+        t["start_distance_m"] = float(infos["distance_m"][i])
     expert = [np.zeros(len(h)) for h in halves]  # the expert's wheel angle for the state each half acted on
 
     def act(j: int, o: dict, inf: dict) -> np.ndarray:

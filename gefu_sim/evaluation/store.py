@@ -24,11 +24,16 @@ from pathlib import Path
 
 from gefu_sim.atomic import append_line, atomic_write_text
 from gefu_sim.env.scenario import Scenario
+from gefu_sim.env.version import SIMULATOR_VERSION
 
-# Bump when the rollout or its metrics change meaning: old rows then stop matching.
+# Bump when the rollout or its metrics change meaning: old rows then stop matching (as they do
+# when the simulator's version changes).
 # 2: a learned policy acts on batches (the halves of a round, bf16 weights where the CPU has
 # bf16), not one env at a time in fp32; its rows change in their last bits and are not mixed in.
-ROLLOUT_VERSION = 2
+# 3: after an intervention the policy acts on the re-centred car (its sensors restarted there,
+# no teleport events), a crash is one intervention, not two; distance and survival count the
+# first step.
+ROLLOUT_VERSION = 3
 
 
 def warn(message: str) -> None:
@@ -37,10 +42,11 @@ def warn(message: str) -> None:
 
 def settings_fingerprint(sc: Scenario, intervention_offset_m: float | None) -> str:
     """Identity of the conditions an episode ran under: the scenario's content (not where its
-    file lies), the intervention rule, the rollout's version."""
+    file lies), the intervention rule, the rollout's and the simulator's versions."""
     content = {k: v for k, v in dataclasses.asdict(sc).items() if k != "source"}
     key = json.dumps({"scenario": content, "intervention_offset_m": intervention_offset_m,
-                      "rollout_version": ROLLOUT_VERSION}, sort_keys=True, default=str)
+                      "rollout_version": ROLLOUT_VERSION, "simulator_version": SIMULATOR_VERSION},
+                     sort_keys=True, default=str)
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 

@@ -1,0 +1,56 @@
+"""An intervention re-centres the car: the policy's next action must be chosen from the
+re-centred car, its sensors must not fire on the teleport, and one crash is one intervention."""
+
+import numpy as np
+
+from gefu_sim.env.driving import GefuDrivingEnv
+
+ZERO = np.zeros(1, np.float32)
+
+
+def _first_intervention(env, steps: int = 200):
+    """Drive zero steering until the first intervention; (its obs, its info, per-step DVS totals)."""
+    totals = []
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(ZERO)
+        totals.append(int(obs["dvs"].astype(np.int64).sum()))
+        if info["intervention"]:
+            return obs, info, totals
+    raise AssertionError("zero steering never needed an intervention")
+
+
+def test_the_next_action_is_chosen_from_the_recentred_car():
+    env = GefuDrivingEnv(scenario="day", intervention_offset_m=1.0, sensors=False)
+    env.reset(seed=100)
+    _, info, _ = _first_intervention(env)
+    assert abs(info["lateral_offset_m"]) > 1.0 and info["departure"] == "offset"  # the step's outcome, scored
+    # what the policy reads is the re-centred car's: the old code returned the offset-1 m state
+    assert abs(float(info["state"][0])) < 1e-6 and abs(info["heading_error_rad"]) < 1e-6
+    np.testing.assert_array_equal(info["expert_action"], env.expert_action())
+
+
+def test_the_dvs_does_not_fire_on_the_teleport():
+    env = GefuDrivingEnv(scenario="day", intervention_offset_m=1.0)
+    env.reset(seed=100)
+    obs, _, totals = _first_intervention(env)
+    assert not obs["dvs"].any()  # the DVS restarts on the new view, as at an episode's start
+    assert obs["aps"].any()
+    after = [int(env.step(ZERO)[0]["dvs"].astype(np.int64).sum()) for _ in range(2)]
+    # a 1 m jump within one sub-step fired 4-6x a step's usual events before
+    assert max(after) < 2 * np.median(totals[5:-1]), (after, np.median(totals[5:-1]))
+
+
+def test_one_crash_is_one_intervention():
+    env = GefuDrivingEnv(scenario="day", intervention_offset_m=1.0, sensors=False)
+    env.reset(seed=100)
+    ego, lane, s = env.inner.vehicle, env.route.lane, env.route.s
+    others = [v for v in env.inner.road.vehicles if v is not ego]
+    other = others[0]  # beside the ego, in the next lane, where the ego is drifting
+    other.position = np.asarray(lane.position(s + 2.0, -3.5))
+    other.heading, other.speed, other.target_speed = lane.heading_at(s + 2.0), ego.speed, ego.speed
+    for v in others[1:]:
+        v.position = v.position + 1000.0
+    ego.position, ego.heading = np.asarray(lane.position(s, -0.9)), lane.heading_at(s) - 0.17
+    departures = [env.step(ZERO)[4]["departure"] for _ in range(6)]
+    # highway-env keeps the collision's impact for the next sub-step: it crashed the car again
+    assert departures[0] == "crash" and env.interventions == 1, departures
