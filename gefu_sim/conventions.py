@@ -20,6 +20,9 @@ DEFAULT_STEERING_RATIO = 16.0
 RECORDING_SEED = 0
 TEST_RECORDING_SEED = 50
 EVALUATION_SEED = 100
+# The SB3 baseline's stopping-rule check drives these roads: apart from every evaluation episode
+# (a full study drives 100-129) and from its own training roads (seed + 1000·chunk + env).
+SB3_CHECK_SEEDS = (10_000_123, 10_000_456)
 
 # DART steering noise of the training recordings (std of the normalised action, 1 s time
 # constant): 0.07 gives the expert a standard deviation of lateral position (SDLP) of ~0.26 m on
@@ -56,3 +59,7 @@ def wrap_angle(angle_rad: float) -> float:
 # per input against 6.5 ms at batch 1 (bf16 weights, one thread; gefu_sim/policies/gefu_model.py)
 # — while the other half simulates. A quick study's 16 episodes per model are one round.
 DEFAULT_ENVS = 16
+
+# Steering range (highway-env road-wheel rad) per task: about 1.5× what its tightest curve needs;
+# an action of ±1 is this angle.
+STEERING_RANGE_RAD = {"country_road": 0.2, "racetrack": 0.45, "lane_keeping": 0.3}

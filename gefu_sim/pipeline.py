@@ -13,9 +13,10 @@ from pathlib import Path
 
 from gefu_sim.conventions import DART_NOISE_STD, RECORDING_SEED, TEST_RECORDING_SEED
 from gefu_sim.data.cache import CROP, Cache, build_cache, fingerprint
-from gefu_sim.data.collect import SIMULATOR_VERSION, record_scenario, recorded_simulator_version, recording_name
+from gefu_sim.data.collect import record_scenario, recorded_simulator_version, recording_name
 from gefu_sim.data.protocol import ProtocolConfig
 from gefu_sim.data.reader import DataError
+from gefu_sim.env.version import SIMULATOR_VERSION
 from gefu_sim.errors import UserError
 from gefu_sim.paths import workspace
 from gefu_sim.policies.specs import PolicySpec
@@ -205,7 +206,9 @@ def ensure_checkpoint(spec: PolicySpec, profile: str | None = None, build: bool 
 def policy_fingerprint(spec: PolicySpec, profile: str | None = None, training_seed: int = 0) -> str:
     """Identity of what a policy is: its spec and, for learned ones, the checkpoint's bytes (a
     content hash, so a checkpoint copied to another machine keeps its identity and the shards
-    evaluated there merge; retrained weights change it)."""
+    evaluated there merge; retrained weights change it) and, for GEFU models, the precision its
+    inference runs in here (bf16 or fp32: a checkpoint driven on a CPU with and one without bf16
+    matmul gives different rows)."""
     h = hashlib.sha256(json.dumps({"type": spec.type, "model": spec.model, "strategy": spec.strategy,
                                    "obs": spec.obs}, sort_keys=True).encode())
     if spec.learned:
@@ -214,4 +217,9 @@ def policy_fingerprint(spec: PolicySpec, profile: str | None = None, training_se
             with open(path, "rb") as fh:
                 for block in iter(lambda: fh.read(1 << 22), b""):
                     h.update(block)
+            if spec.type == "gefu":
+                from gefu_sim.models.checkpoint import read_meta
+                from gefu_sim.policies.gefu_model import inference_precision
+
+                h.update(inference_precision(read_meta(path)).encode())
     return h.hexdigest()[:16]

@@ -48,6 +48,11 @@ def test_window_must_be_a_whole_number_of_policy_steps(tiny_ckpt):
             policy.check(dataclasses.replace(control, step_ms=step_ms))
     with pytest.raises(CheckpointError, match="346×260 sensor but the scenario's camera is 320×240"):
         policy.check(dataclasses.replace(control, sensor_hw=(240, 320)))
+    # a K-frame model keeps one frame per policy step: at 25 ms its frames would be half as far apart
+    policy.model.frames = 3
+    assert policy.steps_per_window(control) == 1
+    with pytest.raises(CheckpointError, match="3 input frames are 50 ms apart"):
+        policy.check(dataclasses.replace(control, step_ms=25.0))
 
 
 def test_summed_steps_equal_the_window_histogram(tiny_ckpt):

@@ -391,10 +391,9 @@ def test_validation_is_the_last_fifth_of_each_training_stretch():
 
 
 def test_bf16_inference_runs_a_bf16_copy_close_to_the_fp32_model(tiny_cache, tmp_path):
-    """Where a checkpoint's profile says bf16 (as "auto" does on AMX), GefuModel predicts batches
-    of >= 2 with a bf16 copy of the weights (the open loop's batches of 64, the closed loop's
-    halves) and single inputs with the fp32 model; the copy's angles stay within bf16 rounding of
-    the fp32 ones."""
+    """Where a checkpoint's profile says bf16 (as "auto" does on AMX), GefuModel predicts with a
+    bf16 copy of the weights at every batch size (a row must not depend on how episodes were
+    batched); the copy's angles stay within bf16 rounding of the fp32 ones."""
     from gefu_sim.policies.gefu_model import GefuModel
 
     ckpt = tmp_path / "bf16.safetensors"
@@ -405,9 +404,28 @@ def test_bf16_inference_runs_a_bf16_copy_close_to_the_fp32_model(tiny_cache, tmp
     x = np.random.default_rng(0).random((16, 3, 32, 32), dtype=np.float32)
     with torch.no_grad():
         fp32 = m.label_scaling.degrees(m.model(torch.from_numpy(x)).numpy()[:, 0])
-    np.testing.assert_allclose(m.predict_deg(x[:1]), fp32[:1], rtol=1e-5, atol=1e-4)  # batch 1: fp32
+    assert m.precision == "bf16"
     bf16 = m.predict_deg(x)
+    # batch 1 runs the bf16 copy too (before, it ran fp32: a resumed run's last episode differed)
+    np.testing.assert_allclose(m.predict_deg(x[:1]), bf16[:1], rtol=0.02, atol=0.05)
+    assert not np.allclose(m.predict_deg(x[:1]), fp32[:1], rtol=1e-5, atol=1e-4)
     assert not np.array_equal(bf16, fp32)  # the copy did run
     # bf16 keeps 8 bits of mantissa (~0.4 % per rounding); through a ResNet-18 that came to 0.24 deg
     # against a spread of 4.8 deg here: the bound is 4x that, far below what wrong weights would give
     assert np.max(np.abs(bf16 - fp32)) < 0.1 * (np.ptp(fp32) + np.mean(np.abs(fp32))), (bf16, fp32)
+
+
+def test_the_policy_fingerprint_names_the_inference_precision(tiny_cache, tmp_path, monkeypatch):
+    """A checkpoint with bf16 = "auto" runs bf16 on a CPU with bf16 matmul and fp32 on one
+    without: its rows differ, so its closed-loop key (the policy fingerprint) must too."""
+    import gefu_sim.models.train as train_mod
+    from gefu_sim.pipeline import policy_fingerprint
+
+    ckpt = tmp_path / "auto.safetensors"
+    train_policy(spec(), tiny_cache, get_profile("quick", **{**TINY, "epochs": 1, "bf16": "auto"}), ckpt, progress=False)
+    s = spec(checkpoint=ckpt)
+    monkeypatch.setattr(train_mod, "cpu_has_bf16_matmul", lambda: True)
+    with_bf16 = policy_fingerprint(s, "quick")
+    monkeypatch.setattr(train_mod, "cpu_has_bf16_matmul", lambda: False)
+    without = policy_fingerprint(s, "quick")
+    assert with_bf16 != without and without == policy_fingerprint(s, "quick")

@@ -271,3 +271,21 @@ def test_write_curve_leaves_only_the_finished_files(tmp_path):
     assert (tmp_path / "curves" / "ppo_curve.csv").read_text().splitlines() == [
         "timesteps,ep_rew_mean", "512,1.0", "1024,2.5"]
     assert (tmp_path / "curves" / "ppo_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_an_agent_steers_the_same_road_wheel_angle_on_a_task_with_another_range(state_model, tmp_path):
+    """The agent's action ±1 meant the training task's steering range (the country road's
+    0.2 rad): on the racetrack (0.45 rad) the policy rescales it, so the wheels turn as far."""
+    from gefu_sim.conventions import STEERING_RANGE_RAD
+    from gefu_sim.policies.base import EnvControl, SB3Policy
+
+    path = save_agent(state_model, tmp_path / "ppo_state.safetensors", "state", max_steer_rad=0.2)
+    x = _observations(STATE_SPACE, 8)
+    raw, _ = state_model.predict(x, deterministic=True)
+    policy = SB3Policy("sb3", path, "state")
+    angles = {}
+    for task in ("country_road", "racetrack"):
+        policy.reset(EnvControl(16.0, STEERING_RANGE_RAD[task]), n_envs=8)
+        angles[task] = policy.act({}, {"state": x}) * STEERING_RANGE_RAD[task]  # road-wheel rad
+    np.testing.assert_allclose(angles["country_road"][:, 0], np.clip(raw[:, 0], -1, 1) * 0.2, rtol=1e-6)
+    np.testing.assert_allclose(angles["racetrack"], angles["country_road"], rtol=1e-6)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gefu_sim.conventions import highway_rad_from_wheel_deg, wheel_deg_from_highway_rad
+from gefu_sim.conventions import STEERING_RANGE_RAD, highway_rad_from_wheel_deg, wheel_deg_from_highway_rad
 from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.errors import CheckpointError
 from gefu_sim.policies.specs import PolicySpec
@@ -110,6 +110,12 @@ class GefuPolicy(Policy):
                 f"policy {self.name}: its {self.model.spec.event_source} input covers {self.model.window_ms:g} ms, but "
                 f"this scenario's policy step is {control.step_ms:g} ms; a temporal representation is built per "
                 f"step: set the scenario's policy_hz to {1000 / self.model.window_ms:g}")
+        if k != 1 and self.model.frames > 1:
+            # its K frames are one policy step apart here, one window apart in training
+            raise CheckpointError(
+                f"policy {self.name}: its {self.model.frames} input frames are {self.model.window_ms:g} ms apart, but "
+                f"this scenario's policy step is {control.step_ms:g} ms; set the scenario's policy_hz to "
+                f"{1000 / self.model.window_ms:g}")
         return k
 
     def check(self, control: EnvControl) -> None:
@@ -183,13 +189,20 @@ class SB3Policy(Policy):
             self.model = PPO.load(str(path), device="cpu")
         else:
             self.model = load_agent(path, obs_kind)  # refuses a zip with the --trust-pickle hint
+        # What the agent's action ±1 meant in training (a road-wheel angle): on a task with another
+        # steering range (the racetrack's 0.45 rad against the country road's 0.2) the same action
+        # would steer 2.25x harder. Agent files from before it was recorded (and SB3 zips) trained
+        # on the country road, as train_baseline's default scenario does.
+        meta = getattr(self.model, "meta", {})
+        self.trained_max_steer_rad = float(meta.get("max_steer_rad") or STEERING_RANGE_RAD["country_road"])
 
     def act(self, obs, infos):
         from gefu_sim.policies.sb3_obs import sb3_observation
 
         x = sb3_observation(self.obs_kind, obs, infos)
         actions, _ = self.model.predict(x, deterministic=True)
-        return self._commit(np.asarray(actions, np.float32).reshape(-1, 1))
+        scale = self.trained_max_steer_rad / self.control.max_steer_rad
+        return self._commit(np.clip(np.asarray(actions, np.float32).reshape(-1, 1) * scale, -1.0, 1.0))
 
 
 def seed_name(name: str, training_seed: int) -> str:

@@ -16,6 +16,13 @@ from gefu_sim.models.train import default_device, use_bf16
 from gefu_sim.sensors.inputs import EventScaling, InputSpec, build_input
 
 
+def inference_precision(meta: dict, device: str | torch.device | None = None) -> str:
+    """"bf16" or "fp32": what a checkpoint (its metadata) is run in here; bf16 where its profile
+    asks for it or, with "auto", where bf16 pays (AMX / AVX512-bf16, CUDA). Part of the policy's
+    fingerprint: rows of the two precisions differ by more than rounding and are not mixed."""
+    return "bf16" if use_bf16(TrainProfile(**meta["profile"]), default_device(device)) else "fp32"
+
+
 class GefuModel:
     def __init__(self, checkpoint: str | Path, strategy: str | None = None, device: str | None = None) -> None:
         self.model, self.meta = load_checkpoint(checkpoint, strategy=strategy)
@@ -27,11 +34,11 @@ class GefuModel:
         # Inference in bf16 runs a bf16 copy of the weights: autocast would cast every weight again on
         # every call, which at batch 1 costs more than the bf16 arithmetic saves (ResNet-18 at 64 px,
         # one thread: 13.7 ms under autocast, 6.5 ms with bf16 weights, 7.4 ms in fp32; batch 8: 13.5
-        # against 31 ms fp32). Where bf16 pays (AMX / AVX512-bf16, CUDA): ResNet-50 from batch 1 on,
-        # the small quick-profile networks from batch 2 (at batch 1 with two threads fp32 is faster).
-        bf16 = use_bf16(TrainProfile(**self.meta["profile"]), self.device)
-        self._bf16_min_batch = 1 if self.meta["backbone"] == "resnet50" else 2
-        self._bf16_model = copy.deepcopy(self.model).to(torch.bfloat16) if bf16 else None
+        # against 31 ms fp32). The precision is the model's, at every batch size: one that changed
+        # with the batch would make a row depend on how the episodes were grouped (a resumed run's
+        # last episode, Ray, --envs 1), by more than rounding (2 % of the output on a ResNet-18).
+        self.precision = inference_precision(self.meta, self.device)
+        self._bf16_model = copy.deepcopy(self.model).to(torch.bfloat16) if self.precision == "bf16" else None
         self.window_ms = float(self.meta["window_ms"])
         self.frames = int(self.meta.get("frames", 1))  # K inputs per prediction (Xu et al.'s FCN-LSTM), else 1
         self.last_gate: np.ndarray | None = None  # late fusion: the gate of the last predict_deg, (B,)
@@ -45,8 +52,8 @@ class GefuModel:
         """(B, K·C, S, S) inputs (K frames oldest first; K = 1 but for Xu et al.'s model) → (B,)
         steering-wheel angles in degrees (ISO, + = left)."""
         x = torch.from_numpy(np.ascontiguousarray(inputs)).to(self.device).contiguous(memory_format=torch.channels_last)
-        model = self._bf16_model if self._bf16_model is not None and len(x) >= self._bf16_min_batch else self.model
-        if model is self._bf16_model:
+        model = self._bf16_model if self._bf16_model is not None else self.model
+        if self._bf16_model is not None:
             x = x.to(torch.bfloat16)
         y = model(x).float().cpu().numpy()[:, 0]
         gate = getattr(model, "last_gate", None)

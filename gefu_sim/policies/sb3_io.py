@@ -202,9 +202,11 @@ def policy_state(tensors: dict[str, torch.Tensor], aliases: dict[str, str]) -> d
     return state
 
 
-def save_agent(model, path: str | Path, obs_kind: str) -> Path:
+def save_agent(model, path: str | Path, obs_kind: str, max_steer_rad: float | None = None) -> Path:
     """Write a trained PPO agent (`model`, an SB3 PPO) to `path` (.safetensors) and the
-    `.json` beside it, each atomically. `obs_kind` is the observation it sees: state|aps|dvs."""
+    `.json` beside it, each atomically. `obs_kind` is the observation it sees: state|aps|dvs;
+    `max_steer_rad`: the steering range its action ±1 meant in training (highway-env's
+    road-wheel angle), so that another task's range converts it (SB3Policy)."""
     from stable_baselines3 import PPO
     from stable_baselines3 import __version__ as sb3_version
 
@@ -237,6 +239,7 @@ def save_agent(model, path: str | Path, obs_kind: str) -> Path:
         "obs_normalization": norm,
         "tensor_aliases": aliases,
         "num_timesteps": int(model.num_timesteps),
+        "max_steer_rad": max_steer_rad,
         "sb3_version": sb3_version,
         "torch_version": torch.__version__,
         "git_commit": git_commit(),

@@ -28,6 +28,8 @@ from tqdm import tqdm
 
 from gefu_sim.atomic import atomic_open, atomic_path
 from gefu_sim.config import ConfigError
+from gefu_sim.conventions import SB3_CHECK_SEEDS, STEERING_RANGE_RAD
+from gefu_sim.env.scenario import load_scenario
 from gefu_sim.models.checkpoint import remove_resume_state, resume_state_path
 from gefu_sim.policies import sb3_resume
 from gefu_sim.policies.sb3_io import SUFFIX, save_agent
@@ -52,7 +54,7 @@ def _make(obs: str, scenario: str, seed: int, episode_s: float):
     return thunk
 
 
-def lane_keeping_check(model, obs: str, scenario: str = "day", seeds=(123, 456),
+def lane_keeping_check(model, obs: str, scenario: str = "day", seeds=SB3_CHECK_SEEDS,
                        episode_s: float = CHECK_EPISODE_S) -> dict:
     """Deterministic episodes on roads the agent did not train on."""
     offsets, left, steps = [], False, 0
@@ -161,7 +163,7 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     finally:
         bar.close()
         env.close()
-    save_agent(model, out, obs)
+    save_agent(model, out, obs, max_steer_rad=STEERING_RANGE_RAD[load_scenario(scenario).task])
     if curve_dir is not None:
         write_curve(curve, curve_dir, out.stem)
     remove_resume_state(resume_path)
