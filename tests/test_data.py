@@ -242,12 +242,12 @@ def test_cache_fingerprint_survives_a_move_but_not_an_edit(tmp_path):
     assert fingerprint([moved], cfg, 200) != before
 
 
-def _write_export(path, n=40, pad=24):
+def _write_export(path, n=40, pad=24, bin_s=0.05):
     """A ddd20-utils export.py-style file: per-bin root datasets, zero padded."""
     rng = np.random.default_rng(0)
     with h5py.File(path, "w") as h5:
         t = np.zeros(n + pad)
-        t[:n] = 100.0 + 0.05 * np.arange(n)
+        t[:n] = 100.0 + bin_s * np.arange(n)
         h5["timestamp"] = t
         h5.create_dataset("aps_frame", data=rng.integers(0, 256, (n + pad, H, W), dtype=np.uint8))
         h5.create_dataset("dvs_frame", data=rng.integers(-3, 4, (n + pad, H, W)).astype(np.int16))
@@ -265,6 +265,37 @@ def test_export_files_read_and_build(tmp_path):
     summary = build_cache([tmp_path / "e_export.hdf5"], tmp_path / "c.h5",
                           ProtocolConfig(sequence_s=1.0, train_s=0.5), progress=False)
     assert summary["samples"] == 40
+
+
+def test_an_export_whose_bins_are_not_the_window_is_refused(tmp_path):
+    """The protocol reads one window per row (split, look-ahead, sequences, event scaling): 10 ms
+    bins under a 50 ms window gave inputs 5x dimmer and one-row K-frame segments, silently."""
+    cfg = ProtocolConfig(sequence_s=1.0, train_s=0.5)
+    _write_export(tmp_path / "fine.hdf5", bin_s=0.01)
+    with pytest.raises(DataError, match=r"fine.hdf5: its bins are 10 ms wide but the cache's window is 50 ms; build "
+                                         r"the cache with --window 10ms or re-export with --binsize 0.05"):
+        build_cache([tmp_path / "fine.hdf5"], tmp_path / "c.h5", cfg, progress=False)
+    assert not (tmp_path / "c.h5").exists()
+    _write_export(tmp_path / "counts.hdf5")  # as an event-count export: bins of varying length
+    with h5py.File(tmp_path / "counts.hdf5", "a") as h5:
+        t = h5["timestamp"][:]
+        t[:40] = 100.0 + np.cumsum(np.random.default_rng(1).uniform(0.02, 0.08, 40))
+        h5["timestamp"][:] = t
+    with pytest.raises(DataError, match="its bins are irregular .* an event-count export, --binsize < 0"):
+        build_cache([tmp_path / "counts.hdf5"], tmp_path / "c.h5", cfg, progress=False)
+    _write_export(tmp_path / "e50.hdf5")  # the window's bins build
+    assert build_cache([tmp_path / "e50.hdf5"], tmp_path / "c.h5", cfg, progress=False)["samples"] == 40
+
+
+def test_an_export_without_frame_columns_is_named(tmp_path):
+    """`export.py --export_dvs 0` writes a scalar column: one line, not a ValueError from unpacking."""
+    _write_export(tmp_path / "nodvs.hdf5")
+    with h5py.File(tmp_path / "nodvs.hdf5", "a") as h5:
+        del h5["dvs_frame"]
+        h5["dvs_frame"] = np.zeros(64, np.int16)
+    with pytest.raises(DataError, match=r"nodvs.hdf5: dvs_frame is of shape \(64,\), not one 260×346 or 260×346×2 "
+                                         r"frame per bin \(40 bins\); export with --export_aps 1 --export_dvs 1"):
+        ExportRecording(tmp_path / "nodvs.hdf5")
 
 
 @pytest.fixture()

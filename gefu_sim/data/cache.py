@@ -135,7 +135,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
     samples — for a test-only cache (a sweep's recordings), which has none to fit on and is
     scored by models that bring their own."""
     paths = expand_sources(sources)
-    kinds = [_validate(p, rotate180) for p in paths]  # every source checked before any work
+    kinds = [_validate(p, rotate180, cfg) for p in paths]  # every source checked before any work
     out = Path(out)
     rng = np.random.default_rng(cfg.seed)
     conditions: list[str] = []
@@ -176,7 +176,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
     return summary
 
 
-def _validate(path: Path, rotate180: bool) -> str:
+def _validate(path: Path, rotate180: bool, cfg: ProtocolConfig) -> str:
     """Open a source once (the readers check streams, clocks and signals); its format."""
     with open_h5(path) as probe:
         kind = detect_format(probe)
@@ -190,9 +190,12 @@ def _validate(path: Path, rotate180: bool) -> str:
     elif kind == "export":
         rec = ExportRecording(path)
         missing = [n for n in ("steering_wheel_angle", "vehicle_speed") if n not in rec.signals]
-        rec.close()
-        if missing:
-            raise DataError(f"{path}: the export lacks the {missing[0]} column")
+        try:
+            if missing:
+                raise DataError(f"{path}: the export lacks the {missing[0]} column")
+            rec.check_bins(cfg.window_us)
+        finally:
+            rec.close()
     else:
         raise DataError(f"{path}: neither a raw DDD17 recording nor a ddd20-utils export"
                         + (" (it is already a gefu-sim cache)" if kind == "cache" else ""))
@@ -265,7 +268,7 @@ def _add_raw(rec, rec_index, cfg, crop_px, samples, conditions, stats, train_lab
 def _add_export(rec: ExportRecording, rec_index, cfg, crop_px, samples, conditions, stats, train_labels, rng) -> None:
     cond = _condition_index(conditions, rec.condition)
     t_us = (rec.timestamp_s * 1e6).astype(np.int64)
-    bin_us = int(np.median(np.diff(t_us))) if len(t_us) > 1 else cfg.window_us
+    bin_us = rec.bin_us or cfg.window_us  # checked to be the window (ExportRecording.check_bins)
     steps = int(round(cfg.lookahead_ms * 1000 / max(bin_us, 1)))
     steer_all = rec.signals["steering_wheel_angle"]
     for a in range(0, rec.n, BATCH):

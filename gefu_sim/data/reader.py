@@ -327,6 +327,7 @@ class ExportRecording:
         self.timestamp_s = t[: self.n]
         if np.any(np.diff(self.timestamp_s) < 0):
             raise DataError(f"{self.path}: timestamp is not monotonic")
+        self._check_frames()
         self.signals = {}
         for name in EXPORT_SIGNALS:
             if name in self.h5 and self.h5[name].shape[:1] == t.shape:
@@ -335,6 +336,43 @@ class ExportRecording:
                     raise DataError(f"{self.path}: signal {name} contains NaN values")
                 self.signals[name] = values
         self.condition = "ddd17"
+
+    def _check_frames(self) -> None:
+        """Both frame columns, one frame per bin: `--export_aps 0` / `--export_dvs 0` store a
+        scalar column instead, which the cache cannot use."""
+        h, w = DVS_SHAPE
+        for name, shapes in (("aps_frame", [(h, w)]), ("dvs_frame", [(h, w), (h, w, 2)])):
+            data = self.h5.get(name)
+            shape = None if data is None else tuple(data.shape)
+            if shape is None or shape[0] < self.n or shape[1:] not in shapes:
+                raise DataError(f"{self.path}: {name} is {'missing' if shape is None else f'of shape {shape}'}, not one "
+                                f"{' or '.join('×'.join(map(str, x)) for x in shapes)} frame per bin ({self.n} bins); "
+                                f"export with --export_aps 1 --export_dvs 1")
+        if self.h5["aps_frame"].dtype != np.uint8:
+            raise DataError(f"{self.path}: aps_frame is {self.h5['aps_frame'].dtype}, not uint8 grey levels")
+
+    @property
+    def bin_us(self) -> int | None:
+        """The bins' width (µs, the median spacing of their start times); None for one bin."""
+        return int(np.median(np.diff((self.timestamp_s * 1e6).astype(np.int64)))) if self.n > 1 else None
+
+    def check_bins(self, window_us: int) -> None:
+        """The bins must be `window_us` wide and regular, as the cache's protocol assumes: its
+        split, look-ahead, K-frame sequences and event scaling all read one window per row.
+        (An event-count export, `--binsize < 0`, has bins of varying length.)"""
+        if self.n < 2:
+            return
+        d = np.diff((self.timestamp_s * 1e6).astype(np.int64))
+        bin_us = self.bin_us
+        off = np.abs(d - bin_us) > 0.01 * bin_us
+        if off.mean() > 0.01:
+            raise DataError(f"{self.path}: its bins are irregular ({100 * off.mean():.0f} % differ from the median "
+                            f"{bin_us / 1000:g} ms by over 1 %: an event-count export, --binsize < 0?); export with a "
+                            f"fixed --binsize {window_us / 1e6:g}")
+        if abs(bin_us - window_us) > 0.01 * window_us:
+            raise DataError(f"{self.path}: its bins are {bin_us / 1000:g} ms wide but the cache's window is "
+                            f"{window_us / 1000:g} ms; build the cache with --window {bin_us / 1000:g}ms or re-export "
+                            f"with --binsize {window_us / 1e6:g}")
 
     def events_counts(self, i: int) -> np.ndarray:
         """(2, H, W) ON/OFF counts of bin i. export.py stores ON − OFF (N, H, W); Maqueda et
