@@ -32,9 +32,10 @@ H, W = DVS_SHAPE
 
 
 def synthetic_recording(path, seconds=3.0, device_origin_us=5_000_000, seed=0, condition="test", frame_hz=20,
-                        events_per_packet=40, split=None):
+                        events_per_packet=40, split=None, signal_s=None):
     """Events every 10 ms, frames at frame_hz, 128-sample signals; returns what was written.
-    split: "train"/"test" marks a recording made for one split (gefu-sim collect --split)."""
+    split: "train"/"test" marks a recording made for one split (gefu-sim collect --split).
+    signal_s: the signals' span from the start (default: the whole recording)."""
     rng = np.random.default_rng(seed)
     extra = {"condition": condition, **({"split": split} if split else {})}
     w = RawWriter(path, device_origin_us=device_origin_us, extra=extra)
@@ -50,7 +51,7 @@ def synthetic_recording(path, seconds=3.0, device_origin_us=5_000_000, seed=0, c
             w.add_frame(img, (k + 1) * 10_000, 3000, device_origin_us)
             frames.append(((k + 1) * 10_000 + device_origin_us, img))
     n_sig = CHUNK_ROWS * max(1, int(seconds * 43) // CHUNK_ROWS)
-    t_sig = device_origin_us + np.linspace(0, seconds * 1e6, n_sig, endpoint=False).astype(np.int64)
+    t_sig = device_origin_us + np.linspace(0, (signal_s or seconds) * 1e6, n_sig, endpoint=False).astype(np.int64)
     steer = 30 * np.sin(np.linspace(0, 6, n_sig))
     for t, s in zip(t_sig, steer):
         for name in SIGNALS:  # all 21, as export.py opens 17 of them
@@ -265,6 +266,39 @@ def test_export_files_read_and_build(tmp_path):
     summary = build_cache([tmp_path / "e_export.hdf5"], tmp_path / "c.h5",
                           ProtocolConfig(sequence_s=1.0, train_s=0.5), progress=False)
     assert summary["samples"] == 40
+
+
+def test_windows_after_the_signals_end_get_no_frozen_label(tmp_path):
+    """DDD17 keeps whole 128-sample chunks of each signal, so events and frames go on after the
+    last label; those windows are left out, not labelled with the last sample."""
+    synthetic_recording(tmp_path / "short.hdf5", seconds=3.0, signal_s=2.0)
+    build_cache([tmp_path / "short.hdf5"], tmp_path / "c.h5", ProtocolConfig(sequence_s=1.0, train_s=0.5),
+                progress=False)
+    with h5py.File(tmp_path / "c.h5") as h5:
+        t_s, steering = h5["t_s"][:], h5["steering_deg"][:]
+    period_s = 2.0 / 128
+    assert t_s.max() <= 2.0 + period_s + 0.05 and len(t_s) < 45  # of 59 windows in 3 s (40 before the end)
+    assert len(np.unique(steering[-5:])) == 5  # no held value at the end
+
+
+def test_a_rotated_cache_turns_exports_too_and_has_its_own_fingerprint(tmp_path):
+    """--rotate180 (DDD20's Ford Focus) turned raw recordings only: an export's frames went in
+    upside down under a cache that said rotated, with the same fingerprint as an unrotated one."""
+    from gefu_sim.data.cache import Cache, fingerprint
+    from gefu_sim.sensors.inputs import crop
+
+    _write_export(tmp_path / "e.hdf5")
+    cfg = ProtocolConfig(sequence_s=1.0, train_s=0.5)
+    for rot in (False, True):
+        build_cache([tmp_path / "e.hdf5"], tmp_path / f"c{rot}.h5", cfg, rotate180=rot, progress=False)
+    with h5py.File(tmp_path / "e.hdf5") as h5:
+        first = h5["aps_frame"][0]
+    with h5py.File(tmp_path / "cFalse.h5") as a, h5py.File(tmp_path / "cTrue.h5") as b:
+        np.testing.assert_array_equal(a["aps"][0], crop(first, 200, 200))
+        np.testing.assert_array_equal(b["aps"][0], crop(first[::-1, ::-1], 200, 200))
+    assert Cache(tmp_path / "cTrue.h5").rotate180 and not Cache(tmp_path / "cFalse.h5").rotate180
+    assert Cache(tmp_path / "cTrue.h5").fingerprint != Cache(tmp_path / "cFalse.h5").fingerprint
+    assert fingerprint([tmp_path / "e.hdf5"], cfg, 200, True) == Cache(tmp_path / "cTrue.h5").fingerprint
 
 
 def test_an_export_whose_bins_are_not_the_window_is_refused(tmp_path):

@@ -57,14 +57,17 @@ EVENT_CHUNK = 1
 # its start. Caches and checkpoints built on version 1 are rebuilt (their fingerprint differs).
 # Version 3: a recording split by the protocol classes a window by the time it covers, and drops
 # the windows whose look-ahead label crosses a train/test boundary (protocol.split_codes).
-WINDOW_VERSION = 3
+# Version 4: a raw recording's windows whose label (or speed) time lies outside its signals'
+# span are left out, rather than labelled with the nearest sample (RawRecording.signal_covers).
+WINDOW_VERSION = 4
 
 
-def fingerprint(paths: list[Path], cfg: ProtocolConfig, crop_px: int) -> str:
-    """Identity of a cache's inputs: the protocol, the crop and each source's name, size and
-    modification time (make's and rsync's quick check). The folder is left out so that a
-    checkout moved or renamed with its data (mv, cp -a) keeps its cache and checkpoints."""
-    h = hashlib.sha256(cfg.to_json().encode() + str(crop_px).encode() + f"windows v{WINDOW_VERSION}".encode())
+def fingerprint(paths: list[Path], cfg: ProtocolConfig, crop_px: int, rotate180: bool = False) -> str:
+    """Identity of a cache's inputs: the protocol, the crop, the rotation and each source's name,
+    size and modification time (make's and rsync's quick check). The folder is left out so that
+    a checkout moved or renamed with its data (mv, cp -a) keeps its cache and checkpoints."""
+    h = hashlib.sha256(cfg.to_json().encode() + str(crop_px).encode() + f"windows v{WINDOW_VERSION}".encode()
+                       + (b" rotated 180" if rotate180 else b""))
     for p in paths:
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
@@ -152,7 +155,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
                                          conditions, stats, train_labels, rng, progress)
                 elif kind == "export":
                     _add_export(ExportRecording(path), rec_index, cfg, crop_px, samples, conditions, stats,
-                                train_labels, rng)
+                                train_labels, rng, rotate180)
             if samples.n == 0:
                 raise DataError("the sources produced no samples (are the recordings shorter than one window?)")
             if scaling is None and not np.concatenate(train_labels or [np.zeros(0)]).size:
@@ -166,7 +169,7 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
             events_scaling, labels_scaling = scaling or (stats.finish(), LabelScaling.fit(np.concatenate(train_labels)))
             h5.attrs["event_scaling"] = json.dumps(events_scaling.to_dict())
             h5.attrs["label_scaling"] = json.dumps(labels_scaling.to_dict())
-            h5.attrs["fingerprint"] = fingerprint(paths, cfg, crop_px)
+            h5.attrs["fingerprint"] = fingerprint(paths, cfg, crop_px, rotate180)
             h5.attrs["rotate180"] = bool(rotate180)
             split = h5["split"][:]
             summary = {"out": str(out), "samples": int(samples.n), "events": int(n_events),
@@ -242,9 +245,15 @@ def _add_raw(rec, rec_index, cfg, crop_px, samples, conditions, stats, train_lab
     def flush():
         t_end = np.array(batch["t_end"])
         host = t_end + np.array(batch["offset"])
-        steering = rec.signal_at("steering_wheel_angle", host + int(cfg.lookahead_ms * 1000))
-        speed = rec.signal_at("vehicle_speed", host)
-        _finish_batch(batch, rec_index, cond, t0, cfg, rng, stats, train_labels, samples, steering, speed, rec.split)
+        label_host = host + int(cfg.lookahead_ms * 1000)
+        # a window whose label or speed time lies outside the signals' recording has no label of
+        # its own (sample-and-hold would freeze the last one): it is left out of the cache
+        keep = rec.signal_covers("steering_wheel_angle", label_host) & rec.signal_covers("vehicle_speed", host)
+        if keep.any():
+            kept = {k: [x for x, ok in zip(v, keep) if ok] for k, v in batch.items()}
+            _finish_batch(kept, rec_index, cond, t0, cfg, rng, stats, train_labels, samples,
+                          rec.signal_at("steering_wheel_angle", label_host[keep]),
+                          rec.signal_at("vehicle_speed", host[keep]), rec.split)
         for v in batch.values():
             v.clear()
 
@@ -265,8 +274,10 @@ def _add_raw(rec, rec_index, cfg, crop_px, samples, conditions, stats, train_lab
     return n_events
 
 
-def _add_export(rec: ExportRecording, rec_index, cfg, crop_px, samples, conditions, stats, train_labels, rng) -> None:
+def _add_export(rec: ExportRecording, rec_index, cfg, crop_px, samples, conditions, stats, train_labels, rng,
+                rotate180: bool = False) -> None:
     cond = _condition_index(conditions, rec.condition)
+    turn = (lambda a: a[..., ::-1, ::-1]) if rotate180 else (lambda a: a)  # as RawRecording turns frames and events
     t_us = (rec.timestamp_s * 1e6).astype(np.int64)
     bin_us = rec.bin_us or cfg.window_us  # checked to be the window (ExportRecording.check_bins)
     steps = int(round(cfg.lookahead_ms * 1000 / max(bin_us, 1)))
@@ -274,8 +285,8 @@ def _add_export(rec: ExportRecording, rec_index, cfg, crop_px, samples, conditio
     for a in range(0, rec.n, BATCH):
         idx = np.arange(a, min(a + BATCH, rec.n))
         batch = {
-            "aps": [crop(rec.aps(i), crop_px, crop_px) for i in idx],
-            "events": [np.minimum(crop(rec.events_counts(i), crop_px, crop_px), 255).astype(np.uint8) for i in idx],
+            "aps": [crop(turn(rec.aps(i)), crop_px, crop_px) for i in idx],
+            "events": [np.minimum(crop(turn(rec.events_counts(i)), crop_px, crop_px), 255).astype(np.uint8) for i in idx],
             "t_end": list(t_us[idx] + bin_us),  # export timestamps are bin starts
         }
         steering = steer_all[np.minimum(idx + steps, rec.n - 1)]
@@ -358,7 +369,8 @@ def add_representation(path: str | Path, name: str, progress: bool = True) -> No
     if name in cache.representations:
         return
     sources = [Path(s) for s in cache.sources]
-    if any(not s.exists() for s in sources) or fingerprint(sources, cache.protocol, cache.crop) != cache.fingerprint:
+    if any(not s.exists() for s in sources) or \
+            fingerprint(sources, cache.protocol, cache.crop, cache.rotate180) != cache.fingerprint:
         raise DataError(f"{path}: its recordings are missing or changed since it was built; the {name} input is "
                         "computed from them: rebuild the cache with `gefu-sim dataset build`")
     window_us, s_px = cache.protocol.window_us, cache.crop

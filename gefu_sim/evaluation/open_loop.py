@@ -70,7 +70,7 @@ def model_protocol(model: GefuModel) -> ProtocolConfig:
 
 def resolve_data(data: str | Path, model: GefuModel, cache_dir: Path = Path("data/cache")) -> Path:
     """A cache path as it is, or recordings (files/folders) cached once per fingerprint with
-    `model`'s protocol and normalisation — a noise-free test drive has no training samples to fit
+    `model`'s protocol, rotation and normalisation — a noise-free test drive has no training samples to fit
     a scaling on, and the models normalise with their own checkpoint's anyway."""
     path = Path(data)
     if path.is_file():
@@ -79,9 +79,10 @@ def resolve_data(data: str | Path, model: GefuModel, cache_dir: Path = Path("dat
                 return path
     sources = expand_sources([data])
     cfg = model_protocol(model)
-    target = cache_dir / f"{path.stem}-{fingerprint(sources, cfg, 200)}.h5"
+    rotate180 = bool(model.meta.get("rotate180", False))  # turned as the model's training data were
+    target = cache_dir / f"{path.stem}-{fingerprint(sources, cfg, 200, rotate180)}.h5"
     if not target.exists():
-        build_cache(sources, target, cfg, scaling=(model.event_scaling, model.label_scaling))
+        build_cache(sources, target, cfg, rotate180=rotate180, scaling=(model.event_scaling, model.label_scaling))
     return target
 
 

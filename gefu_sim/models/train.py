@@ -311,7 +311,7 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
                 if improved:
                     save_checkpoint(checkpoint, model, {
                         **config, "input": spec_in.__dict__, "window_ms": cache.protocol.window_ms,
-                        "protocol": cache.protocol.to_json(), "sensor_hw": list(DVS_SHAPE),
+                        "protocol": cache.protocol.to_json(), "sensor_hw": list(DVS_SHAPE), "rotate180": cache.rotate180,
                         "event_scaling": cache.event_scaling.to_dict(), "label_scaling": cache.label_scaling.to_dict(),
                         "conditions": cache.conditions, "epoch": epoch + 1, "val_loss": val_loss,
                         "val_rmse_deg": rmse_deg, "parameters": count_parameters(model), "data": str(cache_path)})
