@@ -31,6 +31,10 @@ def load_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text, so not a TOML file; pass the .toml file itself") from None
+    except OSError as exc:  # a folder named .toml, no permission
+        raise ConfigError(f"{path}: unreadable ({exc.strerror or exc}); pass a readable .toml file") from None
 
 
 def load_json(path: Path, fix: str) -> Any:

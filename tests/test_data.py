@@ -32,10 +32,10 @@ H, W = DVS_SHAPE
 
 
 def synthetic_recording(path, seconds=3.0, device_origin_us=5_000_000, seed=0, condition="test", frame_hz=20,
-                        events_per_packet=40, split=None, signal_s=None):
+                        events_per_packet=40, split=None, signal_s=None, signal_from_s=0.0):
     """Events every 10 ms, frames at frame_hz, 128-sample signals; returns what was written.
     split: "train"/"test" marks a recording made for one split (gefu-sim collect --split).
-    signal_s: the signals' span from the start (default: the whole recording)."""
+    signal_s: where the signals end (default: the recording's end); signal_from_s: where they start."""
     rng = np.random.default_rng(seed)
     extra = {"condition": condition, **({"split": split} if split else {})}
     w = RawWriter(path, device_origin_us=device_origin_us, extra=extra)
@@ -51,7 +51,8 @@ def synthetic_recording(path, seconds=3.0, device_origin_us=5_000_000, seed=0, c
             w.add_frame(img, (k + 1) * 10_000, 3000, device_origin_us)
             frames.append(((k + 1) * 10_000 + device_origin_us, img))
     n_sig = CHUNK_ROWS * max(1, int(seconds * 43) // CHUNK_ROWS)
-    t_sig = device_origin_us + np.linspace(0, (signal_s or seconds) * 1e6, n_sig, endpoint=False).astype(np.int64)
+    t_sig = device_origin_us + np.linspace(signal_from_s * 1e6, (signal_s or seconds) * 1e6, n_sig,
+                                           endpoint=False).astype(np.int64)
     steer = 30 * np.sin(np.linspace(0, 6, n_sig))
     for t, s in zip(t_sig, steer):
         for name in SIGNALS:  # all 21, as export.py opens 17 of them
@@ -319,6 +320,14 @@ def test_an_export_whose_bins_are_not_the_window_is_refused(tmp_path):
         build_cache([tmp_path / "counts.hdf5"], tmp_path / "c.h5", cfg, progress=False)
     _write_export(tmp_path / "e50.hdf5")  # the window's bins build
     assert build_cache([tmp_path / "e50.hdf5"], tmp_path / "c.h5", cfg, progress=False)["samples"] == 40
+
+
+def test_a_cache_is_never_written_over_its_own_source(tmp_path):
+    _write_export(tmp_path / "e.hdf5")
+    before = (tmp_path / "e.hdf5").read_bytes()
+    with pytest.raises(DataError, match="--out is one of the sources"):
+        build_cache([tmp_path], tmp_path / "e.hdf5", ProtocolConfig(sequence_s=1.0, train_s=0.5), progress=False)
+    assert (tmp_path / "e.hdf5").read_bytes() == before
 
 
 def test_an_export_without_frame_columns_is_named(tmp_path):

@@ -429,3 +429,17 @@ def test_the_policy_fingerprint_names_the_inference_precision(tiny_cache, tmp_pa
     monkeypatch.setattr(train_mod, "cpu_has_bf16_matmul", lambda: False)
     without = policy_fingerprint(s, "quick")
     assert with_bf16 != without and without == policy_fingerprint(s, "quick")
+
+
+def test_validation_keeps_its_share_with_a_label_look_ahead():
+    """With a 5 s look-ahead the protocol's training windows end by 35 s of each minute: the last
+    fifth of that (from 28 s) validates. The earlier rule (from 32 s) kept 8.7 % in validation."""
+    from gefu_sim.data.protocol import TRAIN, ProtocolConfig, split_codes, validation_rows
+
+    cfg = ProtocolConfig(lookahead_ms=5000.0)
+    t_end = np.arange(0.05, 600.0, 0.05)  # ten minutes of 50 ms windows
+    split = split_codes(t_end, cfg)
+    val = validation_rows(t_end, np.zeros(len(t_end), int), split, cfg)
+    train = split == TRAIN
+    assert np.mean(val[train]) == pytest.approx(0.2, abs=0.005)
+    assert np.mod(t_end[val], 60.0).min() == pytest.approx(28.0, abs=1e-6)

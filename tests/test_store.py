@@ -119,6 +119,31 @@ def test_merge_cli_refuses_what_is_not_a_store(tmp_path, monkeypatch):
     assert r.returncode == 2 and "not a store file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def test_merge_keeps_the_target_and_refuses_other_files_before_writing(reference, tmp_path):
+    """Merging into an existing store adds to it; a results JSON, an HDF5 file or another policy's
+    store is refused with the target untouched (a results JSON used to empty it)."""
+    from gefu_sim.errors import UserError
+
+    _, out = reference
+    good = store_path(out, "straight").read_bytes()
+    lines = good.splitlines(keepends=True)
+    target = tmp_path / "store" / "straight.jsonl"
+    target.parent.mkdir()
+    target.write_bytes(b"".join(lines[:2]))
+    part = tmp_path / "part.jsonl"
+    part.write_bytes(b"".join(lines[2:]))
+    assert merge_stores([part], target)["rows"] == len(lines)  # the target's two rows kept
+    before = target.read_bytes()
+    results = tmp_path / "straight.json"
+    results.write_text(json.dumps({"policy": "straight", "intervals": {}}))
+    other = tmp_path / "other.jsonl"
+    other.write_text(json.dumps({**json.loads(lines[0]), "policy": "expert", "policy_fp": "expert"}) + "\n")
+    for bad, message in ((results, "is not an episode store"), (other, "the stores hold different policies")):
+        with pytest.raises(UserError, match=message):
+            merge_stores([bad], target)
+        assert target.read_bytes() == before
+
+
 def test_a_scenario_given_as_a_file_is_stored_under_its_own_name(tmp_path):
     from pathlib import Path
 

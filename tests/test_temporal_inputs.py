@@ -100,3 +100,25 @@ def test_an_interrupted_representation_is_redone_and_a_missing_one_is_named(tiny
         assert "voxel.partial" not in h5 and h5["voxel"].shape[:2] == (len(Cache(path)), 5)
     with pytest.raises(DataError, match="unknown event representation"):
         add_representation(path, "histogram", progress=False)
+
+
+def test_a_representation_lines_up_with_a_cache_that_left_windows_out(tmp_path):
+    """Windows before the signals start have no label and are not in the cache: the
+    representation of each row is still its own window's, not the one k windows earlier."""
+    from gefu_sim.data.cache import build_cache
+    from gefu_sim.data.protocol import ProtocolConfig
+    from test_data import synthetic_recording
+
+    synthetic_recording(tmp_path / "late.hdf5", seconds=3.0, signal_from_s=1.0)
+    build_cache([tmp_path / "late.hdf5"], tmp_path / "c.h5", ProtocolConfig(sequence_s=1.0, train_s=0.7, keep_fraction=1.0),
+                progress=False)
+    cache = Cache(tmp_path / "c.h5")
+    assert cache.t_s.min() > 0.9  # the first second is left out
+    add_representation(tmp_path / "c.h5", "voxel", progress=False)
+    cache = Cache(tmp_path / "c.h5")
+    for i in (0, len(cache) // 2, len(cache) - 1):  # each row's voxel grid carries its own window's events
+        _, counts = cache.sample(i)
+        _, voxel = cache.sample(i, "voxel")
+        np.testing.assert_allclose(decode_voxel(voxel).sum(axis=0), counts[0].astype(np.float32) - counts[1],
+                                   atol=5 / 32 + 1e-5)
+

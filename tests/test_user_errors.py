@@ -26,6 +26,12 @@ def workspace(tmp_path, monkeypatch):
     (tmp_path / "results" / "closed_loop").mkdir(parents=True)
     (tmp_path / "results" / "closed_loop" / "expert.json").write_text("")
     (tmp_path / "results" / "closed_loop" / "straight.json").write_text("{not json")
+    (tmp_path / "results" / "closed_loop" / "cmb.json").write_text('{"x": 1}')  # JSON, but not a result
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xfe\x00binary")
+    (tmp_path / "folder.toml").mkdir()
+    (tmp_path / "a_file").write_text("")
+    (tmp_path / "bad_template.toml").write_text('type = "gefu"\ndescription = "x"\nstrategy = "cmb"\n'
+                                                'checkpoint = "checkpoints/{nme}.safetensors"\n')
     return tmp_path
 
 
@@ -82,6 +88,20 @@ CASES = [
     (["compare", "--policies", "expert"], "expert.json"),
     (["compare", "--policies", "straight"], "straight.json"),
     (["compare", "--policies", "dbl"], "gefu-sim evaluate --policy dbl"),
+    (["compare", "--policies", "cmb"], "cmb.json: not a closed-loop result"),
+    (["compare", "--policies", ","], "names nothing"),
+    (["evaluate", "--policy", "expert", "--scenarios", ","], "names nothing"),
+    (["evaluate-offline", "--policy", ",", "--data", "corrupt.h5"], "names nothing"),
+    (["collect", "--scenario", ","], "names nothing"),
+    (["evaluate", "--policy", "expert", "--scenarios", "binary.toml"], "binary.toml: not UTF-8 text"),
+    (["evaluate", "--policy", "expert", "--scenarios", "folder.toml"], "folder.toml: unreadable"),
+    (["evaluate", "--policy", "bad_template.toml"], "uses only {name} and {profile}"),
+    (["evaluate-offline", "--policy", "cmb", "--data", "corrupt.h5", "--bootstrap", "0"], "--bootstrap"),
+    (["render", "--seed", "-1", "--out", "r.png"], "--seed"),
+    (["dataset", "build", "corrupt.h5", "--seed", "-1", "--out", "c.h5"], "--seed"),
+    (["baseline", "train", "--scenario", "nope", "--out", "a.safetensors"], "unknown scenario"),
+    (["merge", "results/closed_loop/straight.json"], "is not an episode store"),
+    (["events", "clip.mp4", "--out", "a_file/x.gif"], "a_file"),
     (["bench", "sensors", "--repeats", "0"], "--repeats"),
     (["reproduce", "--profile", "huge"], "--profile"),
     (["nonsense"], "invalid choice"),

@@ -42,3 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gefu-sim: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # a path the user gave that cannot be read or written (a file where a folder is needed,
+        # no permission, a full disk); the atomic writers leave nothing half-written behind
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"gefu-sim: error: {where}{exc.strerror or exc}; check the path and its folders", file=sys.stderr)
+        return 2

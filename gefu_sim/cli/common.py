@@ -75,10 +75,18 @@ def load_spec(name: str):
         raise UserError(str(exc)) from None
 
 
-def scenario_list(text: str) -> list[str]:
+def name_list(text: str, option: str) -> list[str]:
+    """The comma-separated names of `option`; none at all (`--scenarios ,`) is a UserError."""
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise UserError(f"{option} {text!r} names nothing; give one or more names separated by commas")
+    return names
+
+
+def scenario_list(text: str, option: str = "--scenarios") -> list[str]:
     from gefu_sim.env.scenario import load_scenario
 
-    names = [s for s in text.split(",") if s]
+    names = name_list(text, option)
     try:
         for name in names:
             load_scenario(name)

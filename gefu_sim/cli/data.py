@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from gefu_sim.cli.common import number, parse_window_ms
+from gefu_sim.cli.common import name_list, number, parse_window_ms
 from gefu_sim.conventions import DART_NOISE_STD
 from gefu_sim.data.ddd17_format import DVS_SHAPE
 from gefu_sim.errors import UserError
@@ -17,7 +17,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
     try:
         noise = args.noise if args.noise is not None else (0.0 if args.split == "test" else DART_NOISE_STD)
-        results = collect([s for s in args.scenario.split(",") if s], args.minutes, Path(args.out), seed=args.seed,
+        results = collect(name_list(args.scenario, "--scenario"), args.minutes, Path(args.out), seed=args.seed,
                           noise_std=noise, split=args.split)
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -32,7 +32,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     from gefu_sim.data import inspect
 
     if args.action == "build":
-        from gefu_sim.data.cache import add_representation, build_cache
+        from gefu_sim.data.cache import add_representation, build_cache, expand_sources, require_raw
         from gefu_sim.data.protocol import ProtocolConfig
         from gefu_sim.sensors.event_representations import REPRESENTATIONS
 
@@ -44,6 +44,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         unknown = [r for r in extra if r not in REPRESENTATIONS]
         if unknown:
             raise UserError(f"dataset build: unknown representation {unknown[0]!r}; choose from {', '.join(REPRESENTATIONS)}")
+        for name in extra:  # checked before the cache is built: an export cannot give one
+            require_raw(expand_sources(args.sources), name)
         summary = build_cache(args.sources, args.out, cfg, crop_px=args.crop, rotate180=args.rotate180)
         for name in extra:
             add_representation(args.out, name)
@@ -66,7 +68,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--minutes", type=number(float, 0, 24 * 60, lo_open=True, unit="min"), default=1.0,
                    help="per scenario (rounded up to 6.4 s signal chunks)")
     p.add_argument("--out", default="data/sim", help="output folder (default data/sim)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=number(int, 0), default=0)
     p.add_argument("--noise", type=number(float, 0, 1), default=None,
                    help=f"std of the steering perturbation (normalised action; default {DART_NOISE_STD}, 0 with --split test)")
     p.add_argument("--split", choices=["train", "test"], default=None,
@@ -84,7 +86,7 @@ def add_parsers(sub) -> None:
     b.add_argument("--crop", type=number(int, 1, min(DVS_SHAPE)), default=200,
                    help=f"centre crop side in pixels (at most the sensor's height, {min(DVS_SHAPE)})")
     b.add_argument("--rotate180", action="store_true", help="DDD20 Ford Focus recordings (camera upside down)")
-    b.add_argument("--seed", type=int, default=0, help="balancing seed")
+    b.add_argument("--seed", type=number(int, 0), default=0, help="balancing seed")
     b.add_argument("--representations", default="", metavar="NAMES",
                    help="also store temporal event inputs: voxel, time_surface (comma-separated; training a "
                         "policy that reads one adds it when missing)")

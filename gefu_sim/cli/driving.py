@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from gefu_sim.cli.common import load_spec, number, scenario_list, shard_arg
+from gefu_sim.cli.common import load_spec, name_list, number, scenario_list, shard_arg
 from gefu_sim.conventions import DEFAULT_ENVS, EVALUATION_SEED, MAX_EPISODE_S
 from gefu_sim.errors import UserError
 
@@ -63,7 +63,7 @@ def _cmd_merge(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    names = [load_spec(n).name for n in args.policies.split(",") if n]
+    names = [load_spec(n).name for n in name_list(args.policies, "--policies")]
     from gefu_sim.evaluation.compare import compare
 
     out = compare(names, Path(args.out_dir))
@@ -159,7 +159,7 @@ def add_parsers(sub) -> None:
     b.add_argument("--obs", choices=["state", "aps", "dvs"], default="state")
     b.add_argument("--scenario", default="day")
     b.add_argument("--timesteps", type=number(int, 1), default=None, help="budget (default 200k for state, 20k for images)")
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--seed", type=number(int, 0), default=0)
     b.add_argument("--out", default=None)
     b.add_argument("--no-resume", action="store_true",
                    help="start over even if an interrupted run left a resume file beside --out")

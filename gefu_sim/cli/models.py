@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from gefu_sim.cli.common import load_spec, number
+from gefu_sim.cli.common import load_spec, name_list, number
 from gefu_sim.errors import UserError
 
 
@@ -44,7 +44,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_evaluate_offline(args: argparse.Namespace) -> int:
     from gefu_sim.evaluation.open_loop import evaluate_offline
 
-    specs = [load_spec(n) for n in args.policy.split(",") if n]
+    specs = [load_spec(n) for n in name_list(args.policy, "--policy")]
     summary = evaluate_offline(specs, args.data, Path(args.out_dir), profile=args.profile, n_boot=args.bootstrap)
     if args.json:
         print(json.dumps(summary))
@@ -69,7 +69,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--bf16", choices=["auto", "on", "off"], default=None)
     p.add_argument("--weights", default=None, help="ImageNet ResNet weights (.pth or .safetensors) to start from")
     p.add_argument("--out", default=None, help="checkpoint path (default: the spec's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=number(int, 0), default=0)
     p.add_argument("--no-resume", action="store_true", help="start over even if an interrupted run can resume")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_train)
@@ -79,6 +79,6 @@ def add_parsers(sub) -> None:
     p.add_argument("--data", required=True, help="a cache, or raw/export recordings (files or folders)")
     p.add_argument("--profile", choices=["quick", "paper"], default=None, help="which checkpoint (default: the spec's)")
     p.add_argument("--out-dir", default="results/open_loop")
-    p.add_argument("--bootstrap", type=number(int, 0), default=1000, help="bootstrap resamples for the 95%% intervals")
+    p.add_argument("--bootstrap", type=number(int, 1), default=1000, help="bootstrap resamples for the 95%% intervals")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate_offline)

@@ -31,7 +31,13 @@ def _cmd_events(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from gefu_sim.demo import sensor_demo
     from gefu_sim.env.preview import demo
+    from gefu_sim.env.scenario import load_scenario, scenario_names
 
+    try:  # every scenario the stills show, before the first file is written
+        for name in scenario_names():
+            load_scenario(name)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     for path in sensor_demo(Path(args.out_dir)) + demo(Path(args.out_dir), seed=args.seed):
         print(f"wrote {path}")
     return 0
@@ -82,13 +88,13 @@ def add_parsers(sub) -> None:
     p.add_argument("--preset", default="davis346", help="DVS preset: ideal or davis346 (default)")
     p.add_argument("--fps", type=number(float, 0, 10_000, lo_open=True), default=None,
                    help="frame rate of a folder of images (default 30) or to override the video's")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=number(int, 0), default=0)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_events)
 
     p = sub.add_parser("demo", help="sensor demo, a still of every scenario and a night video (results/media/)")
     p.add_argument("--out-dir", default="results/media")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=number(int, 0), default=0)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("scenarios", help="list the closed-loop conditions in envs/")
@@ -99,5 +105,5 @@ def add_parsers(sub) -> None:
     p.add_argument("--scenario", default="day", help="a name from `gefu-sim scenarios` or a .toml path")
     p.add_argument("--seconds", type=number(float, 0, MAX_EPISODE_S, lo_open=True, unit="s"), default=10.0)
     p.add_argument("--out", required=True, help=".gif or .mp4 video, or .png for one still at the end")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=number(int, 0), default=0)
     p.set_defaults(func=_cmd_render)

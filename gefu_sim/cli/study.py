@@ -127,7 +127,8 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("report", help="rewrite results/claims.json, results/README.md and the sweeps' summaries "
-                                      "from the study's stored results (nothing trained or driven)")
+                                      "from the study's stored results (nothing trained or driven in closed loop; a "
+                                      "missing data cache is rebuilt from its seeded recordings, which drives the expert)")
     p.add_argument("--study", default=None, help="a study definition, as for reproduce (default: the profile's)")
     p.add_argument("--profile", choices=["quick", "paper"], default="quick", help="without --study, this profile's study")
     p.set_defaults(func=_cmd_report)

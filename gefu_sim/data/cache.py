@@ -138,8 +138,10 @@ def build_cache(sources: list[str | Path], out: str | Path, cfg: ProtocolConfig 
     samples — for a test-only cache (a sweep's recordings), which has none to fit on and is
     scored by models that bring their own."""
     paths = expand_sources(sources)
-    kinds = [_validate(p, rotate180, cfg) for p in paths]  # every source checked before any work
     out = Path(out)
+    if out.exists() and out.resolve() in {p.resolve() for p in paths}:
+        raise DataError(f"{out}: --out is one of the sources (it would be replaced by the cache); pick another path")
+    kinds = [_validate(p, rotate180, cfg) for p in paths]  # every source checked before any work
     rng = np.random.default_rng(cfg.seed)
     conditions: list[str] = []
     stats = EventStatsAccumulator()
@@ -303,27 +305,40 @@ class Cache:
         with open_h5(self.path) as h5:
             if detect_format(h5) != "cache":
                 raise DataError(f"{self.path}: not a gefu-sim cache; build one with `gefu-sim dataset build`")
-            a = h5.attrs
             try:
-                self.protocol = ProtocolConfig(**json.loads(a["protocol"]))
-            except TypeError:  # written by an earlier protocol version (other fields)
-                raise DataError(f"{self.path}: cache from an older gefu-sim protocol; rebuild it with "
+                self._read_meta(h5)
+            except DataError:
+                raise
+            except (KeyError, ValueError, TypeError, OSError, AttributeError) as exc:  # ConfigError is a ValueError
+                raise DataError(f"{self.path}: damaged cache ({type(exc).__name__}: {exc}); rebuild it with "
                                 "`gefu-sim dataset build`") from None
-            self.crop = int(a["crop"])
-            self.sources = json.loads(a["sources"])
-            self.conditions = json.loads(a["conditions"])
-            self.event_scaling = EventScaling.from_dict(json.loads(a["event_scaling"]))
-            self.label_scaling = LabelScaling.from_dict(json.loads(a["label_scaling"]))
-            self.fingerprint = str(a["fingerprint"])
-            self.rotate180 = bool(a.get("rotate180", False))
-            self.representations = tuple(n for n in REPRESENTATIONS if n in h5)
-            self.split = h5["split"][:]
-            self.steering_deg = h5["steering_deg"][:]
-            self.speed_kmh = h5["speed_kmh"][:]
-            self.condition = h5["condition"][:]
-            self.t_s = h5["t_s"][:]
-            self.recording = h5["recording"][:]
         self._h5 = None
+
+    def _read_meta(self, h5: h5py.File) -> None:
+        """Attributes and per-sample columns (all but the images) of an open cache."""
+        a = h5.attrs
+        try:
+            self.protocol = ProtocolConfig(**json.loads(a["protocol"]))
+        except TypeError:  # written by an earlier protocol version (other fields)
+            raise DataError(f"{self.path}: cache from an older gefu-sim protocol; rebuild it with "
+                            "`gefu-sim dataset build`") from None
+        self.crop = int(a["crop"])
+        self.sources = json.loads(a["sources"])
+        self.conditions = json.loads(a["conditions"])
+        self.event_scaling = EventScaling.from_dict(json.loads(a["event_scaling"]))
+        self.label_scaling = LabelScaling.from_dict(json.loads(a["label_scaling"]))
+        self.fingerprint = str(a["fingerprint"])
+        self.rotate180 = bool(a.get("rotate180", False))
+        self.representations = tuple(n for n in REPRESENTATIONS if n in h5)
+        self.split = h5["split"][:]
+        self.steering_deg = h5["steering_deg"][:]
+        self.speed_kmh = h5["speed_kmh"][:]
+        self.condition = h5["condition"][:]
+        self.t_s = h5["t_s"][:]
+        self.recording = h5["recording"][:]
+        for name in ("aps", "events"):
+            if name not in h5:
+                raise KeyError(f"no {name} dataset")
 
     def __len__(self) -> int:
         return len(self.split)
@@ -357,6 +372,16 @@ def _event_windows(rec: RawRecording, window_us: int):
         yield win.t_end_us, win.events, seen_frame
 
 
+def require_raw(sources: list[Path], name: str) -> None:
+    """The temporal representation `name` is computed from events: every source must be a raw
+    recording (a ddd20-utils export holds counts)."""
+    for src in sources:
+        with open_h5(src) as probe:
+            if detect_format(probe) != "raw":
+                raise DataError(f"{src}: a ddd20-utils export holds event counts, not events; the {name} "
+                                "input needs the raw recordings")
+
+
 def add_representation(path: str | Path, name: str, progress: bool = True) -> None:
     """Add the temporal representation `name` ("voxel", "time_surface") of every sample to a
     cache, in place, from its raw recordings: computed on the whole sensor over each recording's
@@ -373,6 +398,7 @@ def add_representation(path: str | Path, name: str, progress: bool = True) -> No
             fingerprint(sources, cache.protocol, cache.crop, cache.rotate180) != cache.fingerprint:
         raise DataError(f"{path}: its recordings are missing or changed since it was built; the {name} input is "
                         "computed from them: rebuild the cache with `gefu-sim dataset build`")
+    require_raw(sources, name)  # before the cache is opened for writing
     window_us, s_px = cache.protocol.window_us, cache.crop
     h, w = DVS_SHAPE
     partial = f"{name}.partial"
@@ -385,10 +411,6 @@ def add_representation(path: str | Path, name: str, progress: bool = True) -> No
         for rec_index, src in enumerate(tqdm(sources, desc=f"{name} representation", unit="recording",
                                              disable=not progress)):
             rows = np.flatnonzero(cache.recording == rec_index)
-            with open_h5(src) as probe:
-                if detect_format(probe) != "raw":
-                    raise DataError(f"{src}: a ddd20-utils export holds event counts, not events; the {name} "
-                                    "input needs the raw recordings")
             rec = RawRecording(src, rotate180=cache.rotate180)
             stream.reset()
             k, t0 = 0, None
@@ -397,6 +419,8 @@ def add_representation(path: str | Path, name: str, progress: bool = True) -> No
                 if not started or k >= len(rows):
                     continue
                 t0 = t_end - window_us if t0 is None else t0
+                if (t_end - t0) < cache.t_s[rows[k]] * 1e6 - 1:
+                    continue  # a window the cache left out (its label lay outside the signals' span)
                 if abs((t_end - t0) - cache.t_s[rows[k]] * 1e6) > 1:
                     raise DataError(f"{path}: window {k} of {src.name} ends at {(t_end - t0) / 1e6:.6f} s, the cache's "
                                     f"row at {cache.t_s[rows[k]]:.6f} s; rebuild the cache with `gefu-sim dataset build`")

@@ -129,6 +129,8 @@ def show(path: str | Path, at_s: float, out: str | Path, window_ms: float = 50.0
         aps = latest
     elif kind == "cache":
         cache = Cache(path)
+        if at_s > cache.t_s.max() + window_ms / 1000:
+            raise DataError(f"{path}: --at {at_s} s is past the cache's last sample ({cache.t_s.max():.2f} s)")
         i = int(np.argmin(np.abs(cache.t_s - at_s)))
         aps, ev = cache.sample(i)
         counts, t_s = ev.astype(np.int32), float(cache.t_s[i])
@@ -138,6 +140,9 @@ def show(path: str | Path, at_s: float, out: str | Path, window_ms: float = 50.0
     else:
         rec = ExportRecording(path)
         t = rec.timestamp_s - rec.timestamp_s[0]
+        if at_s > t.max() + (rec.bin_us or 0) * 1e-6:
+            rec.close()
+            raise DataError(f"{path}: --at {at_s} s is past the export's last bin ({t.max():.2f} s)")
         i = int(np.argmin(np.abs(t - at_s)))
         aps, counts, t_s = rec.aps(i), rec.events_counts(i), float(t[i])
         series = {name: (t, rec.signals[name]) for name in ("steering_wheel_angle", "vehicle_speed") if name in rec.signals}

@@ -57,10 +57,13 @@ class ProtocolConfig:
 
 def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
     """(N,) bool over a cache's rows (arrays (N,) in row order): the training-side rows (TRAIN or
-    DROPPED) that validate — the last 20 % of each training stretch. In a recording split by the
-    protocol a stretch is the first train_s of each sequence_s sequence; in one recorded wholly
-    for training (no test rows) it is the whole sequence, the last one as long as the recording
-    lasts. One rule for training's validation split and the K-frame models' sequences."""
+    DROPPED) that validate — the last 20 % of each training stretch, by window end. In a
+    recording split by the protocol a stretch is the first train_s of each sequence_s sequence,
+    less the look-ahead (split_codes keeps a training window only where its label, lookahead_ms
+    after its end, is still training time: the windows end by train_s − lookahead); in one
+    recorded wholly for training (no test rows) it is the whole sequence, the last one as long as
+    the recording lasts. One rule for training's validation split and the K-frame models'
+    sequences."""
     t_s, recording = np.asarray(t_s, float), np.asarray(recording)
     block = np.floor_divide(t_s, cfg.sequence_s)
     phase = t_s - block * cfg.sequence_s
@@ -68,7 +71,9 @@ def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, c
     rec_end_s = np.zeros(int(recording.max()) + 1 if len(recording) else 0)
     np.maximum.at(rec_end_s, recording, t_s)
     whole_stretch = np.clip(rec_end_s[recording] - block * cfg.sequence_s, 0.0, cfg.sequence_s)
-    stretch = np.where(split_by_protocol, cfg.train_s, whole_stretch)
+    # (before, the protocol's stretch was train_s whatever the look-ahead: 8.7 % of the training
+    # windows validated at 5 s instead of 20 %)
+    stretch = np.where(split_by_protocol, cfg.train_s - cfg.lookahead_ms / 1000.0, whole_stretch)
     return np.isin(split, (TRAIN, DROPPED)) & (phase >= 0.8 * stretch)
 
 

@@ -21,6 +21,9 @@ def load_results(names: list[str], out_dir: Path) -> dict[str, dict]:
         if not path.exists():
             raise UserError(f"no closed-loop results for {name} ({path}); run `gefu-sim evaluate --policy {name}` first")
         results[name] = load_json(path, f"rerun `gefu-sim evaluate --policy {name}` to rewrite it")
+        if not isinstance(results[name], dict) or not isinstance(results[name].get("intervals"), dict):
+            raise UserError(f"{path}: not a closed-loop result (no per-scenario intervals); rerun "
+                            f"`gefu-sim evaluate --policy {name}` to rewrite it")
     return results
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 from gefu_sim.atomic import append_line, atomic_write_text
 from gefu_sim.env.scenario import Scenario
 from gefu_sim.env.version import SIMULATOR_VERSION
+from gefu_sim.errors import UserError
 
 # Bump when the rollout or its metrics change meaning: old rows then stop matching (as they do
 # when the simulator's version changes).
@@ -122,12 +123,41 @@ class EpisodeStore:
         self.rows[key] = row
 
 
+def _first_row(path: Path) -> dict | None:
+    """The first line of `path` as a store row, or None when it is not one (a results JSON, an
+    HDF5 file, an empty file): read from the first 1 MiB only."""
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 20)
+    line = next((x for x in head.split(b"\n") if x.strip()), b"")
+    try:
+        row = json.loads(line)
+        EpisodeKey.of(row)
+        return row
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
 def merge_stores(sources: list[Path], out: Path) -> dict:
-    """Concatenate store files into `out` (deduplicated, in key order); returns counts."""
+    """Merge store files into `out` (deduplicated, in key order), with the rows `out` already
+    holds; returns counts. Every source must be a store of the same policy as the others
+    (checked before anything is written): merging a results JSON used to empty `out`."""
+    sources = [Path(s) for s in sources]
+    if out.exists() and out.resolve() not in {s.resolve() for s in sources}:
+        sources.append(out)  # merged into, not overwritten
+    policies = {}
+    for src in sources:
+        row = _first_row(src)
+        if row is None:
+            raise UserError(f"merge: {src} is not an episode store (its first line is no episode row); pass "
+                            f"<out_dir>/closed_loop/store/<policy>.jsonl files")
+        policies.setdefault(str(row.get("policy")), src)
+    if len(policies) > 1:
+        raise UserError(f"merge: the stores hold different policies ({', '.join(f'{p} in {s}' for p, s in policies.items())}); "
+                        f"merge each policy's stores into its own file")
     merged: dict[EpisodeKey, dict] = {}
     total = 0
     for src in sources:
-        rows = read_rows(Path(src))
+        rows = read_rows(src)
         total += len(rows)
         for key, row in rows.items():
             if key in merged and merged[key] != row:

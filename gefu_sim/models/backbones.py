@@ -40,12 +40,19 @@ def load_imagenet_weights(model: nn.Module, path: str | Path) -> None:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: ImageNet weights file not found")
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
 
-        state = load_file(str(path))
-    else:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+            state = load_file(str(path))
+        else:  # weights_only: a pickled object other than tensors is refused, never run
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(state, dict):
+            raise TypeError(f"a {type(state).__name__}, not a state dict")
+    except Exception as exc:  # truncated files, foreign pickles, safetensors' own error types
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{path}: not a readable .pth/.safetensors state dict ({first[:200]}); pass torchvision's "
+                         f"ImageNet weights file") from None
     state = {k: v for k, v in state.items() if not k.startswith(("fc.", "heads.", "head."))}
     missing, unexpected = model.load_state_dict(state, strict=False)
     missing = [k for k in missing if not k.startswith(("fc.", "heads.", "head."))]

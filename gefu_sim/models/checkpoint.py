@@ -53,7 +53,24 @@ def read_meta(path: str | Path) -> dict:
         raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({exc})") from None
     if "gefu" not in meta:
         raise CheckpointError(f"{path}: safetensors file without gefu-sim metadata")
-    return json.loads(meta["gefu"])
+    try:
+        value = json.loads(meta["gefu"])
+    except json.JSONDecodeError:
+        raise CheckpointError(f"{path}: its gefu-sim metadata is not valid JSON (a damaged file); retrain it or "
+                              f"restore it from a copy") from None
+    if not isinstance(value, dict):
+        raise CheckpointError(f"{path}: its gefu-sim metadata is not a JSON object (a damaged file); retrain it or "
+                              f"restore it from a copy")
+    return value
+
+
+def require_meta(path: str | Path, meta: dict, keys: tuple[str, ...]) -> None:
+    """A checkpoint's metadata must hold `keys`; one without them is damaged (or not a GEFU
+    checkpoint) and is named in one line, not a KeyError."""
+    missing = [k for k in keys if k not in meta]
+    if missing:
+        raise CheckpointError(f"{path}: its metadata lacks {', '.join(missing)} (a damaged file, or not a GEFU "
+                              f"checkpoint); retrain it with `gefu-sim train`")
 
 
 def resume_state_path(checkpoint: str | Path) -> Path:
@@ -144,17 +161,24 @@ def load_checkpoint(path: str | Path, strategy: str | None = None, backbone: str
     """The model (eval mode) and its metadata; a strategy/backbone/architecture that differs
     from the expected one is a clear error rather than a silent mismatch."""
     meta = read_meta(path)
+    require_meta(path, meta, ("architecture", "backbone"))
     for key, expected in (("strategy", strategy), ("backbone", backbone), ("architecture", architecture)):
         if expected is not None and meta.get(key) != expected:
             raise CheckpointError(f"{path}: checkpoint {key} is {meta.get(key)!r} but {expected!r} was asked for; "
                                   f"retrain with `gefu-sim train` or point the policy spec at the right file")
-    crop = meta.get("input", {}).get("crop_height", 200)
-    channels = input_channels(meta["architecture"], InputSpec(**meta["input"]).channels) if "input" in meta else 3
-    model = build_model(meta["architecture"], meta["backbone"], input_size=meta.get("input", {}).get("size") or crop,
-                        frames=int(meta.get("frames", 1)), in_channels=channels)
+    try:
+        crop = meta.get("input", {}).get("crop_height", 200)
+        channels = input_channels(meta["architecture"], InputSpec(**meta["input"]).channels) if "input" in meta else 3
+        model = build_model(meta["architecture"], meta["backbone"], input_size=meta.get("input", {}).get("size") or crop,
+                            frames=int(meta.get("frames", 1)), in_channels=channels)
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise CheckpointError(f"{path}: its metadata does not describe a model gefu-sim builds ({exc}); retrain it "
+                              f"with `gefu-sim train`") from None
     try:
         model.load_state_dict(load_tensors(path))
     except RuntimeError as exc:
-        raise CheckpointError(f"{path}: weights do not fit {meta['architecture']}/{meta['backbone']}: {exc}") from None
+        first = next((line.strip() for line in str(exc).splitlines()[1:] if line.strip()), str(exc))
+        raise CheckpointError(f"{path}: weights do not fit {meta['architecture']}/{meta['backbone']} ({first}); "
+                              f"retrain it with `gefu-sim train`") from None
     model.eval()
     return model, meta

@@ -73,7 +73,9 @@ def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
 # when it changes). v2: a recording made wholly for training validates on the last 20 % of each
 # of its sequences; v1 applied the protocol's 40 s train part to such recordings too, which put
 # 28 of every 60 s (43 % of the training samples) into validation.
-VALIDATION = "last 20% of each training stretch (v2)"
+# v3: in a recording split by the protocol, the stretch ends at train_s less the look-ahead (where
+# its last training window ends), so the share stays 20 % at any look-ahead.
+VALIDATION = "last 20% of each training stretch (v3)"
 # How a K-frame model's sequences are cut (data/sequences.py): v3 at the validation boundary
 # above and at the protocol's stretches (v2 had no stretch cut, so a window dropped at a
 # boundary carried test time into the next training sequence; v1 cut at the older rule's 32 s).

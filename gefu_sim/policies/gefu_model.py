@@ -10,7 +10,8 @@ import numpy as np
 import torch
 
 from gefu_sim.data.protocol import LabelScaling
-from gefu_sim.models.checkpoint import load_checkpoint
+from gefu_sim.errors import CheckpointError
+from gefu_sim.models.checkpoint import load_checkpoint, require_meta
 from gefu_sim.models.profiles import TrainProfile
 from gefu_sim.models.train import default_device, use_bf16
 from gefu_sim.sensors.inputs import EventScaling, InputSpec, build_input
@@ -20,7 +21,11 @@ def inference_precision(meta: dict, device: str | torch.device | None = None) ->
     """"bf16" or "fp32": what a checkpoint (its metadata) is run in here; bf16 where its profile
     asks for it or, with "auto", where bf16 pays (AMX / AVX512-bf16, CUDA). Part of the policy's
     fingerprint: rows of the two precisions differ by more than rounding and are not mixed."""
-    return "bf16" if use_bf16(TrainProfile(**meta["profile"]), default_device(device)) else "fp32"
+    try:
+        profile = TrainProfile(**meta["profile"])
+    except (KeyError, TypeError, ValueError):
+        return "unknown"  # damaged metadata: loading the checkpoint names it
+    return "bf16" if use_bf16(profile, default_device(device)) else "fp32"
 
 
 class GefuModel:
@@ -28,9 +33,14 @@ class GefuModel:
         self.model, self.meta = load_checkpoint(checkpoint, strategy=strategy)
         self.device = default_device(device)
         self.model.to(self.device).to(memory_format=torch.channels_last)
-        self.spec = InputSpec(**self.meta["input"])
-        self.event_scaling = EventScaling.from_dict(self.meta["event_scaling"])
-        self.label_scaling = LabelScaling.from_dict(self.meta["label_scaling"])
+        require_meta(checkpoint, self.meta, ("input", "window_ms", "event_scaling", "label_scaling", "profile"))
+        try:
+            self.spec = InputSpec(**self.meta["input"])
+            self.event_scaling = EventScaling.from_dict(self.meta["event_scaling"])
+            self.label_scaling = LabelScaling.from_dict(self.meta["label_scaling"])
+            TrainProfile(**self.meta["profile"])
+        except (TypeError, ValueError, KeyError, AttributeError) as exc:
+            raise CheckpointError(f"{checkpoint}: its metadata is damaged ({exc}); retrain it with `gefu-sim train`") from None
         # Inference in bf16 runs a bf16 copy of the weights: autocast would cast every weight again on
         # every call, which at batch 1 costs more than the bf16 arithmetic saves (ResNet-18 at 64 px,
         # one thread: 13.7 ms under autocast, 6.5 ms with bf16 weights, 7.4 ms in fp32; batch 8: 13.5

@@ -102,6 +102,7 @@ def train_baseline(obs: str, out: Path, scenario: str = "day", max_timesteps: in
     # for callers and a one-line UserError at the CLI.
     if obs not in ("state", "aps", "dvs"):
         raise ConfigError(f"--obs must be state, aps or dvs, got {obs!r}")
+    load_scenario(scenario)  # a bad name or file, here rather than as a traceback in an env process
     if max_timesteps is not None and max_timesteps <= 0:
         raise ConfigError(f"--timesteps must be > 0, got {max_timesteps}")
     if chunk <= 0 or n_envs <= 0 or check_s <= 0:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gefu_sim.config import from_table, load_toml, require
-from gefu_sim.models.profiles import BACKBONES, TRANSFORMER
+from gefu_sim.models.profiles import BACKBONES, PROFILES, TRANSFORMER
 from gefu_sim.paths import shown_path, spec_names, spec_path, workspace
 from gefu_sim.sensors.inputs import STRATEGIES
 
@@ -40,6 +40,12 @@ class PolicySpec:
         require(self.strategy in STRATEGIES, "strategy", self.strategy, f"one of {', '.join(STRATEGIES)}")
         require(self.model != "pilotnet" or self.strategy == "aps", "strategy", self.strategy, "aps for PilotNet")
         require(self.obs in ("state", "aps", "dvs"), "obs", self.obs, "state, aps or dvs")
+        require(self.profile in PROFILES, "profile", self.profile, f"one of {', '.join(PROFILES)}")
+        require(self.algo == "ppo", "algo", self.algo, "ppo (the only algorithm gefu-sim trains)")
+        try:  # the checkpoint template may name {name} and {profile}, nothing else
+            self.checkpoint.format(name=self.name, profile=self.profile)
+        except (KeyError, IndexError, ValueError):
+            require(False, "checkpoint", self.checkpoint, "a path that uses only {name} and {profile}")
 
     def backbone_for(self, profile) -> str:
         """The backbone this policy trains with under a TrainProfile (PilotNet: none)."""
