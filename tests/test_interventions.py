@@ -54,3 +54,17 @@ def test_one_crash_is_one_intervention():
     departures = [env.step(ZERO)[4]["departure"] for _ in range(6)]
     # highway-env keeps the collision's impact for the next sub-step: it crashed the car again
     assert departures[0] == "crash" and env.interventions == 1, departures
+
+
+def test_a_recording_recentred_by_collect_has_no_teleport_burst():
+    """`gefu-sim collect` calls recenter() itself (no intervention mode): the DVS restarts there too."""
+    env = GefuDrivingEnv(scenario="day")
+    env.reset(seed=100)
+    totals = [int(env.step(ZERO)[0]["dvs"].astype(np.int64).sum()) for _ in range(10)]
+    ego, lane, s = env.inner.vehicle, env.route.lane, env.route.s
+    ego.position = np.asarray(lane.position(s, 1.0))  # off the centre, as before a re-centring
+    for _ in range(5):
+        env.step(ZERO)
+    env.recenter()
+    after = int(env.step(ZERO)[0]["dvs"].astype(np.int64).sum())
+    assert after < 2 * np.median(totals[3:]), (after, totals)

@@ -217,7 +217,7 @@ class GefuDrivingEnv(gym.Env):
                 info["intervention"] = True
                 info["departure"] = "crash" if info["crashed"] else ("offroad" if not info["on_road"] else "offset")
                 self.recenter()
-                obs = self._after_recenter(obs, info)
+                obs = self._after_recenter(info)
                 terminated = False
         truncated = self.steps >= sc.max_steps and not terminated
         self._last = (obs, info)
@@ -248,7 +248,11 @@ class GefuDrivingEnv(gym.Env):
         return np.array([np.clip(delta / self.max_steer_rad, -1.0, 1.0)], np.float32)
 
     def recenter(self) -> None:
-        """Put the car back on the reference lane's centre, aligned with it (an intervention)."""
+        """Put the car back on the reference lane's centre, aligned with it (an intervention).
+        The sensors restart on the new view, as at an episode's start: the DVS memorises it
+        (a 1 m teleport within one sub-step would fire a burst of events no real correction
+        makes, seen only by the event models and, in a recording, trained on) and the APS
+        captures it; that observation is `_restart_obs`."""
         v = self.inner.vehicle
         s = self.route.s
         v.position = np.asarray(self.route.lane.position(s, 0.0), dtype=np.float64)
@@ -259,6 +263,7 @@ class GefuDrivingEnv(gym.Env):
             v.lateral_speed = 0.0
             v.yaw_rate = 0.0
         self.interventions += 1
+        self._restart_obs = self.rig.reset(self._render_frame(), self.t_us) if self.sensors else self._blank_obs()
 
     # ------------------------------------------------------------------ internals
     # What the policy reads from info to choose its next action; after an intervention these are
@@ -267,16 +272,12 @@ class GefuDrivingEnv(gym.Env):
     _POLICY_INFO = ("expert_action", "expert_steering_wheel_deg", "road_steering_wheel_deg", "heading_error_rad",
                     "state", "events")
 
-    def _after_recenter(self, obs: dict[str, np.ndarray], info: dict) -> dict[str, np.ndarray]:
-        """The observation after an intervention re-centred the car: its sensors restart on the
-        new view, like at an episode's start (the APS captures it; the DVS memorises it and
-        reports no events, rather than the burst a 1 m teleport would fire, which only the event
-        models would see), and info's policy-facing fields are updated in place."""
-        if self.sensors:
-            obs = self.rig.reset(self._render_frame(), self.t_us)
+    def _after_recenter(self, info: dict) -> dict[str, np.ndarray]:
+        """The observation after an intervention re-centred the car (`recenter`: the sensors'
+        restart on the new view, no events), with info's policy-facing fields updated in place."""
         after = self._info(np.zeros(0, EVENT_DTYPE))
         info.update({k: after[k] for k in self._POLICY_INFO if k in after})
-        return obs
+        return self._restart_obs
 
     def _blank_obs(self) -> dict[str, np.ndarray]:
         """Zero images, for sensors=False (state-based RL)."""
