@@ -366,6 +366,19 @@ def _damage(kind, src, dst):
             h5["vehicle_speed/data"][:] = d
 
 
+def test_events_off_the_sensor_are_refused_not_wrapped(tmp_path):
+    """x = 400 on a 346-wide sensor used to land 54 px into the next row of the frame."""
+    w = RawWriter(tmp_path / "wide.hdf5", device_origin_us=5_000_000, extra={"condition": "test"})
+    w.add_events(make_events(np.array([10, 400]), np.array([5, 5]), np.array([1000, 2000]), np.array([True, False])),
+                 5_000_000)
+    for k in range(CHUNK_ROWS):
+        for name in SIGNALS:
+            w.add_signal(name, 5_000_000 + 10_000 * k, 0.0)
+    w.close()
+    with pytest.raises(DataError, match=r"wide.hdf5: dvs row \d+ holds events outside the 346×260 sensor \(x up to 400"):
+        read_all(RawRecording(tmp_path / "wide.hdf5"))
+
+
 @pytest.mark.parametrize("kind, message", [
     ("truncated", "not a readable HDF5 file"),
     ("missing_stream", "missing stream"),

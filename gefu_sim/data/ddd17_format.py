@@ -77,8 +77,11 @@ def encode_frame(image_u8: np.ndarray, t_end_us: int, exposure_us: int) -> tuple
 
 
 def decode_frame(payload: np.ndarray) -> tuple[int, np.ndarray]:
-    """(end-of-frame device µs, uint8 H×W) of a frame payload (viewers use px/256)."""
+    """(end-of-frame device µs, uint8 H×W) of a frame payload (viewers use px/256); a frame of
+    another size than the DAVIS346's is a ValueError."""
     head = np.frombuffer(payload, dtype="<u4", count=FRAME_HEAD_WORDS)
+    if (int(head[5]), int(head[6])) != (DVS_SHAPE[1], DVS_SHAPE[0]):
+        raise ValueError(f"a {int(head[5])}×{int(head[6])} frame, not the DAVIS346's {DVS_SHAPE[1]}×{DVS_SHAPE[0]}")
     pixels = np.frombuffer(payload, dtype="<u2", offset=4 * FRAME_HEAD_WORDS, count=DVS_SHAPE[0] * DVS_SHAPE[1])
     return int(head[2]), (pixels >> 8).astype(np.uint8).reshape(DVS_SHAPE)
 

@@ -194,19 +194,29 @@ class RawRecording:
                     raise DataError(f"{self.path}: dvs row {a + i} is shorter than its header says (corrupt packet)")
                 if etype == POLARITY:
                     x, y, ts, p = decode_polarity(payload, capacity)
+                    if x.max() >= w or y.max() >= h:  # would land on another row (or plane) of the frame
+                        raise DataError(f"{self.path}: dvs row {a + i} holds events outside the {w}×{h} sensor (x up "
+                                        f"to {int(x.max())}, y up to {int(y.max())}): not a DAVIS346 recording, or corrupt")
                     t_first, t_last = int(ts[0]), int(ts[-1])
                 else:
-                    t_frame, image = decode_frame(payload)
+                    try:
+                        t_frame, image = decode_frame(payload)
+                    except ValueError as exc:
+                        raise DataError(f"{self.path}: dvs row {a + i} holds {exc}: not a DAVIS346 recording, "
+                                        f"or corrupt") from None
                     t_first = t_last = t_frame
                 if last_t is not None and t_first + wrap < last_t - DEVICE_WRAP_US // 2:
                     wrap += DEVICE_WRAP_US  # the 31-bit device counter wrapped
                 if last_t is not None and t_first + wrap < last_t - 1_000_000 and etype == POLARITY:
                     raise DataError(f"{self.path}: device timestamps go back by "
                                     f"{(last_t - t_first - wrap) / 1e6:.1f} s at dvs row {a + i}")
-                host = int(host_ascii.tobytes()) if len(host_ascii) else 0
-                recent.append(host - (t_last + wrap))
-                if len(recent) > OFFSET_MEMORY:
-                    recent.pop(0)
+                if len(host_ascii):  # a row without its host stamp keeps the offset it would have pinned to 0
+                    recent.append(int(host_ascii.tobytes()) - (t_last + wrap))
+                    if len(recent) > OFFSET_MEMORY:
+                        recent.pop(0)
+                elif not recent:
+                    raise DataError(f"{self.path}: dvs row {a + i} has no host timestamp and none came before it; "
+                                    f"the events cannot be put on the signals' clock")
                 offset = min(recent)
                 if etype == POLARITY:
                     t = ts.astype(np.int64) + wrap
