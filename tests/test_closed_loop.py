@@ -342,12 +342,14 @@ def test_rank_correlation_matches_scipy():
 def test_compare_refuses_policies_that_drove_different_episodes(tmp_path):
     """Side by side only what was driven alike: the same seeds, seconds and settings per scenario."""
     from gefu_sim.errors import UserError
-    from gefu_sim.evaluation.compare import compare
+    from gefu_sim.evaluation.closed_loop import HEADLINE
+    from gefu_sim.evaluation.compare import METRICS, compare
 
+    assert [key for key, _ in METRICS] == list(HEADLINE)
     cell = {"mean": 1.0, "lo": 0.5, "hi": 1.5, "n": 2}
 
     def result(seeds, seconds=15.0, settings="s1"):
-        metrics = ("autonomy_pct", "mean_abs_offset_m", "in_lane_pct", "offroad_rate", "completion_pct")
+        metrics = [key for key, _ in METRICS]
         return {"intervals": {"day": dict.fromkeys(metrics, cell)},
                 "per_episode": [{"scenario": "day", "seed": k} for k in seeds], "seconds": seconds,
                 "settings_fp": {"day": settings}}
