@@ -54,3 +54,27 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_video_shadows_do_not_fire_on_8_bit_noise():
+    """A static video's dark pixels carry ±1 DN of noise: with the simulator's dark level (under
+    1 DN after the gamma decode) that fired 137 events/px/s at 2 DN; v2e's 20 DN knee silences it."""
+    import numpy as np
+
+    from gefu_sim.sensors.dvs import DVSEmulator
+    from gefu_sim.sensors.dvs_config import DVSConfig
+    from gefu_sim.sensors.from_video import srgb_to_linear, video_config
+
+    rng = np.random.default_rng(0)
+    fps, n, shape = 30, 60, (40, 50)
+
+    def rate(config):
+        emu = DVSEmulator(shape[1], shape[0], config, seed=0)
+        frames = [np.clip(2 + rng.integers(-1, 2, shape), 0, 255).astype(np.uint8) for _ in range(n)]
+        emu.reset(srgb_to_linear(frames[0]), 0)
+        events = sum(len(emu.step(srgb_to_linear(f), round(k * 1e6 / fps))) for k, f in enumerate(frames[1:], 1))
+        return events / (shape[0] * shape[1]) / ((n - 1) / fps)
+
+    preset = DVSConfig.preset("davis346")
+    assert rate(preset) > 20  # what the simulator's dark level gives video
+    assert rate(video_config(preset)) < 1.0  # shot noise is ~0.1-1 Hz a pixel in the dark

@@ -15,6 +15,18 @@ from gefu_sim.sensors.dvs_config import DVSConfig
 from gefu_sim.sensors.event_frames import event_histogram
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+# A video's dark end is 8-bit noise, not irradiance: below 20 DN (v2e's knee) the response is
+# the tangent line, so ±1 DN of noise in the shadows stays far below one threshold. With the
+# simulator's dark level (1e-5, under 1 DN after the gamma decode) a static scene fired 137
+# events/px/s at 2 DN and 14 at 10 DN.
+VIDEO_DARK_LEVEL = (20 / 255) ** 2.2
+
+
+def video_config(config: DVSConfig) -> DVSConfig:
+    """`config` for display-encoded video frames: its dark level at least VIDEO_DARK_LEVEL."""
+    import dataclasses
+
+    return dataclasses.replace(config, dark_level=max(config.dark_level, VIDEO_DARK_LEVEL))
 
 
 def srgb_to_linear(gray_u8: np.ndarray) -> np.ndarray:
@@ -62,6 +74,7 @@ def read_gray_frames(source: Path, fps: float | None) -> tuple[Iterator[np.ndarr
 def events_video(source: Path, out: Path, config: DVSConfig, fps: float | None = None, seed: int = 0) -> dict:
     """Emulate events for every frame and write gray | ON/OFF side by side. Returns a summary."""
     frames, fps, count = read_gray_frames(source, fps)
+    config = video_config(config)
     dt_us = round(1e6 / fps)
     stats = {"frames": 0, "events": 0, "on": 0}
 

@@ -9,7 +9,7 @@ Strategies (channels of the float32 C×S×S tensor, values in [0, 1]):
 Temporal event representations (gefu_sim/sensors/event_representations.py), which keep the
 order of events inside the window:
   dvs_voxel        5 voxel-grid bins, each 0.5 + 0.5·clip(V/s, −1, 1), s = (on_sup + off_sup)/2
-                   (5 channels: a bin holding the histogram's 3-sigma count of one polarity saturates)
+                   (5 channels; bins are stored up to ±7.9 events, so with s ≈ 13 they span ~[0.2, 0.8])
   cmb_voxel        the 5 voxel bins, grayscale                                          (6 channels, one backbone)
   dvs_timesurface  ON surface, OFF surface, zeros (exponential decay, τ = 50 ms)
 
