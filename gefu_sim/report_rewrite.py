@@ -19,7 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from gefu_sim.errors import UserError
-from gefu_sim.reproduce import label_stage, study_claims
+from gefu_sim.reproduce import label_stage, sensor_stamp, study_claims
 from gefu_sim.study import StudyConfig, load_study
 from gefu_sim.study_store import (
     StageClock,
@@ -40,18 +40,12 @@ def stored_closed_loop(study: StudyConfig) -> dict[str, dict]:
     """Every policy's and training seed's closed-loop result as the study's last run stored it.
     A missing one, one driven over other episodes than the study names, or one with episodes
     missing (an interrupted run) is a UserError naming the fix: only `reproduce` drives."""
-    from gefu_sim.env.scenario import load_scenario
-    from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
-    from gefu_sim.evaluation.store import settings_fingerprint
     from gefu_sim.policies.base import seed_name
 
     plan, out = study.closed_loop, results_dir() / "closed_loop"
     # today's episode settings: a result driven under another scenario content, intervention rule,
     # rollout or simulator version describes another experiment than today's code would run
-    today = {}
-    for given in study.scenarios:
-        sc = load_scenario(given)
-        today[sc.name] = settings_fingerprint(sc, INTERVENTION_OFFSET_M)
+    today = _settings(study.scenarios)
     results = {}
     for name in study.policies:
         for seed in study.seeds_of(name):
@@ -98,7 +92,23 @@ def restated_sweep(study: StudyConfig, name: str) -> dict:
         if closed[p] is None:
             raise UserError(f"{path}: sweep {name} has no stored closed-loop result of {p}; {_fix(study)}")
     changed = [k for k, v in definition(cfg).items() if summary.get(k) != v]
-    return {**summary, **sweep_verdicts(cfg, closed), "definition_changed": changed}
+    today = _settings(cfg.scenarios())
+    outdated = sorted(p for p, r in closed.items() if any((r.get("settings_fp") or {}).get(k) != v for k, v in today.items()))
+    return {**summary, **sweep_verdicts(cfg, closed), "definition_changed": changed, "settings_changed": outdated}
+
+
+def _settings(scenarios) -> dict[str, str]:
+    """{scenario name: today's episode settings fingerprint} (scenario content, intervention rule,
+    rollout and simulator versions) of scenarios given by name, file or Scenario."""
+    from gefu_sim.env.scenario import load_scenario
+    from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
+    from gefu_sim.evaluation.store import settings_fingerprint
+
+    out = {}
+    for given in scenarios:
+        sc = load_scenario(given)
+        out[sc.name] = settings_fingerprint(sc, INTERVENTION_OFFSET_M)
+    return out
 
 
 def _cache(study: StudyConfig) -> Path:
@@ -128,8 +138,9 @@ def rewrite_report(study: StudyConfig | str = "quick") -> Path:
     results = results_dir()
     closed = stored_closed_loop(study)  # the cheap checks first: a missing result fails before any recording
     sensors = cached_json(results / "sensors.json")
-    if sensors is None or sensors.get("stamp", {}).get("conditions") != list(study.conditions):
-        raise UserError(f"{results / 'sensors.json'}: no stored sensor table of the study's conditions; {_fix(study)}")
+    if sensors is None or sensors.get("stamp") != sensor_stamp(study):
+        raise UserError(f"{results / 'sensors.json'}: no stored sensor table of the study's conditions by today's "
+                        f"simulator; {_fix(study)}")
     sweeps = [restated_sweep(study, name) for name in study.sweeps]
     clock = StageClock(results / "timings.json", study.name)
     if not clock.stages:

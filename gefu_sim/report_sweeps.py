@@ -104,6 +104,11 @@ def sweeps_section(summaries: list[dict] | None, results: dict | None = None, sw
                       f"{'differs' if len(summary['definition_changed']) == 1 else 'differ'} from "
                       f"`sweeps/{summary['sweep']}.toml` now); "
                       "`gefu-sim reproduce` redrives it.*", ""]
+        if summary.get("settings_changed"):
+            lines += [f"*In the `{summary['sweep']}` sweep, the episodes of {', '.join(summary['settings_changed'])} "
+                      "were driven under other episode settings than today's code runs (the scenario, the intervention "
+                      "rule, or the rollout's or simulator's version has changed since); `gefu-sim reproduce` "
+                      "redrives them.*", ""]
         if stale:
             lines += [f"*In the `{summary['sweep']}` sweep, the episodes of {', '.join(stale)} were driven with earlier "
                       "checkpoints than the tables above (their policy fingerprints differ); `gefu-sim reproduce` "

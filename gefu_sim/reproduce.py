@@ -140,14 +140,20 @@ def label_stage(study: StudyConfig) -> list[dict]:
     return label_table([r.path for r in recording_plan(study.profile) if r.split == "test"])
 
 
+def sensor_stamp(study: StudyConfig) -> dict:
+    """What results/sensors.json is made from: the simulator's version and the conditions."""
+    from gefu_sim.env.version import SIMULATOR_VERSION
+
+    return {"simulator_version": SIMULATOR_VERSION, "conditions": list(study.conditions)}
+
+
 def sensor_stage(study: StudyConfig, clock: StageClock) -> list[dict]:
     """results/sensors.json: what each condition does to each sensor (gefu_sim/realism/
     sensor_table.py), redone when the simulator version or the conditions change."""
-    from gefu_sim.env.version import SIMULATOR_VERSION
     from gefu_sim.realism.sensor_table import sensor_table
 
     path = results_dir() / "sensors.json"
-    stamp = {"simulator_version": SIMULATOR_VERSION, "conditions": list(study.conditions)}
+    stamp = sensor_stamp(study)
     cached = cached_json(path)
     if cached is not None and cached.get("stamp") == stamp:
         log("sensor table: up to date")

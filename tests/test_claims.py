@@ -58,6 +58,10 @@ def test_claims_round_trip_through_json_and_validate(claims):
     assert again["training_seeds"] == [0, 1, 2]
     assert again["episodes_per_condition"] == {c: len(EPISODE_SEEDS) for c in CONDITIONS}
     assert again == claims  # already JSON-native: lists, not tuples
+    rows = _rows()
+    rows["expert"] = [r for r in rows["expert"] if not (r["scenario"] == "night" and r["seed"] >= 104)]
+    # a seed that only some policies drove is no episode the claims can pair
+    assert build_claims(rows)["episodes_per_condition"] == {"day": 8, "night": 4, "stop_and_go": 8}
     # The paper's glare and tunnel claims were not driven here: skipped, each with its reason.
     assert {s["id"].split("/")[1] for s in again["skipped"]} == {"glare", "tunnel"}
     assert len(again["claims"]) + len(again["skipped"]) == len(default_claim_specs(CONDITIONS))

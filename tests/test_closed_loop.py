@@ -359,7 +359,7 @@ def test_compare_refuses_policies_that_drove_different_episodes(tmp_path):
         (tmp_path / f"{name}.json").write_text(json.dumps(r))
     compare(["a", "b"], tmp_path)
     assert (tmp_path / "compare.md").exists()
-    with pytest.raises(UserError, match=r"a and c drove different day episodes \(seeds differ: \[100, 101\] at 15.0 s"):
+    with pytest.raises(UserError, match=r"a and c drove different day episodes \(seeds \[100, 101\] against \[200, 201, 202\]\)"):
         compare(["a", "c"], tmp_path)
-    with pytest.raises(UserError, match=r"a and d drove different day episodes \(settings differ"):
+    with pytest.raises(UserError, match=r"a and d drove different day episodes \(settings s1 against s2\)"):
         compare(["a", "d"], tmp_path)

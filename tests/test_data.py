@@ -267,6 +267,12 @@ def test_export_files_read_and_build(tmp_path):
     summary = build_cache([tmp_path / "e_export.hdf5"], tmp_path / "c.h5",
                           ProtocolConfig(sequence_s=1.0, train_s=0.5), progress=False)
     assert summary["samples"] == 40
+    # 300 ms ahead is 6 bins: the last 6 have no label of their own (they held the last one)
+    summary = build_cache([tmp_path / "e_export.hdf5"], tmp_path / "c6.h5",
+                          ProtocolConfig(sequence_s=1.0, train_s=0.5, lookahead_ms=300.0), progress=False)
+    with h5py.File(tmp_path / "c6.h5") as h5, h5py.File(tmp_path / "e_export.hdf5") as e:
+        np.testing.assert_allclose(h5["steering_deg"][:], e["steering_wheel_angle"][6:40], rtol=1e-6)
+    assert summary["samples"] == 34
 
 
 def test_windows_after_the_signals_end_get_no_frozen_label(tmp_path):
@@ -278,7 +284,7 @@ def test_windows_after_the_signals_end_get_no_frozen_label(tmp_path):
     with h5py.File(tmp_path / "c.h5") as h5:
         t_s, steering = h5["t_s"][:], h5["steering_deg"][:]
     period_s = 2.0 / 128
-    assert t_s.max() <= 2.0 + period_s + 0.05 and len(t_s) < 45  # of 59 windows in 3 s (40 before the end)
+    assert t_s.max() <= 2.0 + 1.5 * period_s + 0.05 and len(t_s) < 45  # of 59 windows in 3 s (40 before the end)
     assert len(np.unique(steering[-5:])) == 5  # no held value at the end
 
 

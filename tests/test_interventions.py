@@ -68,3 +68,41 @@ def test_a_recording_recentred_by_collect_has_no_teleport_burst():
     env.recenter()
     after = int(env.step(ZERO)[0]["dvs"].astype(np.int64).sum())
     assert after < 2 * np.median(totals[3:]), (after, totals)
+
+
+def test_the_rollout_clears_what_a_policy_keeps_of_a_recentred_car():
+    """A K-frame model's older frames and a time surface would carry the pre-intervention view
+    into the re-centred car's first steps: the rollout tells the policy to forget them."""
+    from gefu_sim.evaluation.closed_loop import evaluate_closed_loop
+    from gefu_sim.policies.base import StraightPolicy
+
+    class Forgetful(StraightPolicy):
+        cleared: list = []
+
+        def clear(self, i: int) -> None:
+            self.cleared.append(i)
+
+    policy = Forgetful()
+    r = evaluate_closed_loop(policy, ["day"], episodes=1, seconds=15, n_envs=1, out_dir=None, progress=False)
+    interventions = r["per_episode"][0]["interventions"]
+    assert interventions >= 1 and len(policy.cleared) == interventions and set(policy.cleared) == {0}
+
+
+def test_a_rear_end_crash_is_one_intervention():
+    """Re-centred at the same place, the ego was put back into the car it had hit, which stood
+    there crashed: 59 interventions in 60 steps. That car is taken off the road."""
+    env = GefuDrivingEnv(scenario="day", intervention_offset_m=1.0, sensors=False)
+    _, info = env.reset(seed=100)
+    ego, lane, s = env.inner.vehicle, env.route.lane, env.route.s
+    others = [v for v in env.inner.road.vehicles if v is not ego]
+    ahead = others[0]  # slower, just ahead in the ego's lane
+    ahead.position = np.asarray(lane.position(s + 6.0, 0.0))
+    ahead.heading, ahead.speed, ahead.target_speed = lane.heading_at(s + 6.0), ego.speed / 2, ego.speed / 2
+    for v in others[1:]:
+        v.position = v.position + 1000.0
+    departures = []
+    for _ in range(60):
+        _, _, _, _, info = env.step(info["expert_action"])
+        departures.append(info["departure"])
+    assert departures.count("crash") == 1 and env.interventions == 1, departures
+    assert ahead not in env.inner.road.vehicles

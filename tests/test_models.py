@@ -360,6 +360,11 @@ def test_train_and_evaluate_offline_cli_end_to_end(tiny_cache, tmp_path, monkeyp
                 scaling=(EventScaling(1.0, 1.0), LabelScaling(0.0, 1.0)))
     r = run("evaluate-offline", "--policy", str(policy), "--data", str(ahead), "--out-dir", str(tmp_path / "ol"))
     assert r.returncode == 2 and "trained on labels 0 ms ahead" in r.stderr and "--lookahead-ms 0" in r.stderr
+    turned = tmp_path / "turned.h5"  # DDD20's Ford Focus: not what the model was trained on
+    build_cache([tmp_path / "drive_test.hdf5"], turned, ProtocolConfig(), rotate180=True, progress=False,
+                scaling=(EventScaling(1.0, 1.0), LabelScaling(0.0, 1.0)))
+    r = run("evaluate-offline", "--policy", str(policy), "--data", str(turned), "--out-dir", str(tmp_path / "ol"))
+    assert r.returncode == 2 and "not turned by 180° but" in r.stderr and "build a cache without --rotate180" in r.stderr
     r = run("evaluate-offline", "--policy", "nosuch", "--data", str(tiny_cache))
     assert r.returncode == 2 and "unknown policy 'nosuch'" in r.stderr
     missing = tmp_path / "missing.toml"

@@ -251,6 +251,29 @@ def test_a_sweep_driven_with_earlier_checkpoints_is_marked_in_the_report(study):
                         clock.stages, "test machine", root, ["abc123"], sweeps=[summary]).read_text()
     assert ("*The `speed` sweep was driven under an earlier definition (set, open_loop_seconds differ from "
             "`sweeps/speed.toml` now); `gefu-sim reproduce` redrives it.*") in text
+    summary["settings_changed"] = ["dvs"]  # driven by an older rollout or simulator (gefu-sim report)
+    text = write_report(quick_with_tracks(), cache, open_dir, results, 42.0, "gefu-sim reproduce --study quick",
+                        clock.stages, "test machine", root, ["abc123"], sweeps=[summary]).read_text()
+    assert "*In the `speed` sweep, the episodes of dvs were driven under other episode settings than today's" in text
+
+
+def test_a_restated_sweep_names_the_policies_driven_under_older_settings(tmp_path, monkeypatch):
+    from gefu_sim.report_rewrite import _settings, restated_sweep
+    from gefu_sim.study import load_study, study_sweep
+    from gefu_sim.sweep.run import sweep_dirs
+
+    monkeypatch.chdir(tmp_path)
+    study = load_study("quick")
+    cfg = study_sweep(study, "dvs_noise")
+    folder, _ = sweep_dirs(cfg)
+    (folder / "closed_loop").mkdir(parents=True)
+    today = _settings(cfg.scenarios())
+    for p in cfg.all_policies:
+        fp = today if p != "aps" else dict.fromkeys(today, "0" * 16)  # aps: an older rollout's episodes
+        (folder / "closed_loop" / f"{p}.json").write_text(json.dumps({"settings_fp": fp, "per_episode": []}))
+    (folder / "summary.json").write_text(json.dumps({"sweep": "dvs_noise"}))
+    monkeypatch.setattr("gefu_sim.sweep.results.sweep_verdicts", lambda cfg, closed: {})
+    assert restated_sweep(study, "dvs_noise")["settings_changed"] == ["aps"]
 
 
 def test_the_open_loop_section_shows_the_spread_over_training_seeds(study):
@@ -296,7 +319,9 @@ def _stored_study(study, monkeypatch, machine="machine of the run"):
     from gefu_sim.evaluation.metrics import INTERVALS  # scored by today's method: nothing to rescore
 
     (work / "results" / "open_loop" / "sim_quick" / "stamp.json").write_text(json.dumps({"intervals": INTERVALS}))
-    (work / "results" / "sensors.json").write_text(json.dumps({"stamp": {"conditions": list(cfg.conditions)}, "rows": []}))
+    from gefu_sim.reproduce import sensor_stamp
+
+    (work / "results" / "sensors.json").write_text(json.dumps({"stamp": sensor_stamp(cfg), "rows": []}))
     (work / "results" / "timings.json").write_text(json.dumps({"study": "quick", "machine": machine,
                                                                "stages": clock.stages, "commits": {"data": "abc123"}}))
     (work / "data" / "cache").mkdir(parents=True)
@@ -339,7 +364,11 @@ def test_the_report_is_rewritten_from_the_stored_results_alone(study, monkeypatc
      "dvs.json: driven under other settings than today's in day, dusk, fast, fog, glare, night, stop_and_go, "
      "tunnel (the scenario, the intervention rule, or the rollout's or simulator's version has changed since)"),
     (lambda w: (w / "results" / "sensors.json").write_text("{not json"),
-     "sensors.json: no stored sensor table of the study's conditions; run `gefu-sim reproduce --study quick`"),
+     "sensors.json: no stored sensor table of the study's conditions by today's simulator; run `gefu-sim reproduce"),
+    (lambda w: (w / "results" / "sensors.json").write_text(json.dumps(
+        {"stamp": {"simulator_version": 3, "conditions": json.loads((w / "results" / "sensors.json").read_text())[
+            "stamp"]["conditions"]}, "rows": []})),
+     "sensors.json: no stored sensor table of the study's conditions by today's simulator"),
     (lambda w: (w / "results" / "open_loop" / "sim_quick" / "metrics.csv").unlink(),
      "metrics.csv: no stored open-loop metrics; run `gefu-sim reproduce --study quick`"),
 ])

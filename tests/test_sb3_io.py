@@ -279,13 +279,15 @@ def test_an_agent_steers_the_same_road_wheel_angle_on_a_task_with_another_range(
     from gefu_sim.conventions import STEERING_RANGE_RAD
     from gefu_sim.policies.base import EnvControl, SB3Policy
 
-    path = save_agent(state_model, tmp_path / "ppo_state.safetensors", "state", max_steer_rad=0.2)
     x = _observations(STATE_SPACE, 8)
     raw, _ = state_model.predict(x, deterministic=True)
-    policy = SB3Policy("sb3", path, "state")
-    angles = {}
-    for task in ("country_road", "racetrack"):
-        policy.reset(EnvControl(16.0, STEERING_RANGE_RAD[task]), n_envs=8)
-        angles[task] = policy.act({}, {"state": x}) * STEERING_RANGE_RAD[task]  # road-wheel rad
-    np.testing.assert_allclose(angles["country_road"][:, 0], np.clip(raw[:, 0], -1, 1) * 0.2, rtol=1e-6)
-    np.testing.assert_allclose(angles["racetrack"], angles["country_road"], rtol=1e-6)
+    raw = np.clip(raw[:, 0], -1, 1)
+    for trained_on in ("country_road", "lane_keeping"):  # the file's range is read, not assumed
+        rad = STEERING_RANGE_RAD[trained_on]
+        policy = SB3Policy("sb3", save_agent(state_model, tmp_path / f"{trained_on}.safetensors", "state",
+                                             max_steer_rad=rad), "state")
+        for task in ("country_road", "racetrack"):
+            policy.reset(EnvControl(16.0, STEERING_RANGE_RAD[task]), n_envs=8)
+            wheels = policy.act({}, {"state": x})[:, 0] * STEERING_RANGE_RAD[task]  # road-wheel rad
+            want = np.clip(raw * rad, -STEERING_RANGE_RAD[task], STEERING_RANGE_RAD[task])
+            np.testing.assert_allclose(wheels, want, rtol=1e-5, atol=1e-7)

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from gefu_sim.errors import CheckpointError
-from gefu_sim.models.checkpoint import load_tensors, resume_state_path
+from gefu_sim.models.checkpoint import load_tensors, read_meta, resume_state_path
 from gefu_sim.policies import sb3_resume, sb3_train
 
 # 2 chunks of one 128-step rollout each, 1 env, a 1 s check: the smallest run with a chunk boundary
@@ -58,6 +58,7 @@ def test_an_interrupted_baseline_training_resumes_to_the_uninterrupted_weights(t
     a, b = load_tensors(tmp_path / "whole.safetensors"), load_tensors(out)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert not resume_state_path(out).exists()  # a finished training leaves only the agent
+    assert read_meta(out)["max_steer_rad"] == 0.2  # the country road's range, for SB3Policy to convert
     assert list((tmp_path / "tmp").iterdir()) == []  # and no SB3-<time> log folders
 
 

@@ -132,6 +132,7 @@ def test_merge_keeps_the_target_and_refuses_other_files_before_writing(reference
     target.write_bytes(b"".join(lines[:2]))
     part = tmp_path / "part.jsonl"
     part.write_bytes(b"".join(lines[2:]))
+    part.write_bytes(lines[2][:30] + b"\n" + b"".join(lines[2:]))  # a torn first line, as a resumed run leaves it
     assert merge_stores([part], target)["rows"] == len(lines)  # the target's two rows kept
     before = target.read_bytes()
     results = tmp_path / "straight.json"

@@ -12,6 +12,7 @@ exit code 2.
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 
 from gefu_sim import __version__
@@ -43,8 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         print("gefu-sim: interrupted", file=sys.stderr)
         return 130
     except OSError as exc:
-        # a path the user gave that cannot be read or written (a file where a folder is needed,
-        # no permission, a full disk); the atomic writers leave nothing half-written behind
+        # A path that cannot be read or written (a file where a folder is needed, no permission,
+        # a full disk): the OS names the file; the atomic writers leave nothing half-written.
+        # Any other OSError (a dead worker's broken pipe, an HDF5 read deep in training) is a
+        # fault, not bad input, and keeps its traceback.
+        if not exc.filename and exc.errno != errno.ENOSPC:
+            raise
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"gefu-sim: error: {where}{exc.strerror or exc}; check the path and its folders", file=sys.stderr)
         return 2

@@ -284,14 +284,17 @@ def _add_export(rec: ExportRecording, rec_index, cfg, crop_px, samples, conditio
     bin_us = rec.bin_us or cfg.window_us  # checked to be the window (ExportRecording.check_bins)
     steps = int(round(cfg.lookahead_ms * 1000 / max(bin_us, 1)))
     steer_all = rec.signals["steering_wheel_angle"]
-    for a in range(0, rec.n, BATCH):
-        idx = np.arange(a, min(a + BATCH, rec.n))
+    # a bin whose look-ahead label lies past the export's last bin has none of its own (the raw
+    # path leaves such windows out too: RawRecording.signal_covers)
+    n = rec.n - steps
+    for a in range(0, max(n, 0), BATCH):
+        idx = np.arange(a, min(a + BATCH, n))
         batch = {
             "aps": [crop(turn(rec.aps(i)), crop_px, crop_px) for i in idx],
             "events": [np.minimum(crop(turn(rec.events_counts(i)), crop_px, crop_px), 255).astype(np.uint8) for i in idx],
             "t_end": list(t_us[idx] + bin_us),  # export timestamps are bin starts
         }
-        steering = steer_all[np.minimum(idx + steps, rec.n - 1)]
+        steering = steer_all[idx + steps]
         speed = rec.signals["vehicle_speed"][idx]
         _finish_batch(batch, rec_index, cond, t_us[0], cfg, rng, stats, train_labels, samples, steering, speed)
     rec.close()

@@ -311,8 +311,10 @@ class RawRecording:
         return Window(start, end, inside[inside["t"] >= start], done, offset)
 
     def signal_covers(self, name: str, t_host_us: np.ndarray) -> np.ndarray:
-        """Whether a signal was being recorded at each host time: within one sample period of its
-        first and last samples. Outside, `signal_at` could only hold the nearest value: DDD17
+        """Whether a signal was being recorded at each host time: within 1.5 sample periods of its
+        first and last samples (one period is the staleness sample-and-hold has anywhere, the
+        half more the USB and CAN latencies). Outside, `signal_at` could only hold the nearest
+        value: DDD17
         keeps whole 128-sample chunks of a signal, so at 10 Hz up to 12.7 s at a recording's end
         have events and frames but no newer label (Maqueda et al. drop those samples too)."""
         t = self.signals[name][0] if name in self.signals else np.zeros(0, np.int64)
@@ -320,7 +322,7 @@ class RawRecording:
             return np.zeros(np.shape(t_host_us), bool)
         period = float(np.median(np.diff(t)))
         t_host_us = np.asarray(t_host_us)
-        return (t_host_us >= t[0] - period) & (t_host_us <= t[-1] + period)
+        return (t_host_us >= t[0] - 1.5 * period) & (t_host_us <= t[-1] + 1.5 * period)
 
     def signal_at(self, name: str, t_host_us: np.ndarray) -> np.ndarray:
         """Sample-and-hold value of a signal at host times (the latest sample at or before)."""

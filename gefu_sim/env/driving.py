@@ -254,6 +254,9 @@ class GefuDrivingEnv(gym.Env):
         makes, seen only by the event models and, in a recording, trained on) and the APS
         captures it; that observation is `_restart_obs`."""
         v = self.inner.vehicle
+        if v.crashed:  # the car it hit is taken off the road, or the ego would be put back into it
+            road = self.inner.road
+            road.vehicles = [o for o in road.vehicles if o is v or not o.crashed]
         s = self.route.s
         v.position = np.asarray(self.route.lane.position(s, 0.0), dtype=np.float64)
         v.heading = self.route.lane.heading_at(s)
@@ -263,6 +266,7 @@ class GefuDrivingEnv(gym.Env):
             v.lateral_speed = 0.0
             v.yaw_rate = 0.0
         self.interventions += 1
+        self._yaw_rate_rad_s = 0.0  # aligned with the lane: the next exposure's blur starts from rest
         self._restart_obs = self.rig.reset(self._render_frame(), self.t_us) if self.sensors else self._blank_obs()
 
     # ------------------------------------------------------------------ internals

@@ -212,7 +212,11 @@ def build_claims(rows_by_policy: Mapping[str, Iterable[Mapping]], specs: Sequenc
         else:
             claims.append(entry)
     every = [r for rows in rows_by_policy.values() for r in rows]
-    episodes = {c: len({r[EPISODE_SEED_FIELD] for r in every if r[CONDITION_FIELD] == c}) for c in conditions}
+    # the episodes every policy drove in a condition (the union would count a seed one policy
+    # alone drove as one the claims could pair)
+    per_policy = [{c: {r[EPISODE_SEED_FIELD] for r in rows if r[CONDITION_FIELD] == c} for c in conditions}
+                  for rows in rows_by_policy.values()]
+    episodes = {c: len(set.intersection(*(p[c] for p in per_policy))) if per_policy else 0 for c in conditions}
     spread = [{"policy": p, "metric": m, **{k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(s).items()}}
               for p, rows in rows_by_policy.items() for m in dict.fromkeys(x.metric for x in specs)
               for s in training_seed_spread(rows, m)]

@@ -47,10 +47,12 @@ def check_paired(results: dict[str, dict], scenarios) -> None:
         first, want = next(iter(drove.items()))
         for name, got in drove.items():
             if got != want:
-                what = [k for k, a, b in zip(("seeds", "seconds", "settings"), want, got) if a != b]
-                raise UserError(f"{first} and {name} drove different {s} episodes ({', '.join(what)} differ: "
-                                f"{want[0]} at {want[1]} s against {got[0]} at {got[1]} s); evaluate them with the same "
-                                f"--scenarios, --episodes, --seed and --seconds to compare them")
+                shown = {"seeds": lambda v: str(v[0]), "seconds": lambda v: f"{v[1]} s",
+                         "settings": lambda v: v[2] or "none recorded"}
+                what = [k for k, a, b in zip(shown, want, got) if a != b]
+                detail = "; ".join(f"{k} {shown[k](want)} against {shown[k](got)}" for k in what)
+                raise UserError(f"{first} and {name} drove different {s} episodes ({detail}); evaluate them with the "
+                                f"same --scenarios, --episodes, --seed and --seconds (and today's code) to compare them")
 
 
 def compare(names: list[str], out_dir: Path, scenarios=None, stem: str = "compare") -> dict:

@@ -140,6 +140,11 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
                             f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
         trained = model_protocol(model)
         # a checkpoint from before the protocol was stored says nothing about its look-ahead
+        # a checkpoint from before the rotation was stored says nothing about it either
+        if "rotate180" in model.meta and bool(model.meta["rotate180"]) != cache.rotate180:
+            raise UserError(f"policy {name} was trained on images {'' if model.meta['rotate180'] else 'not '}turned by "
+                            f"180° but {cache_path}'s are{'' if cache.rotate180 else ' not'}; build a cache "
+                            f"{'with' if model.meta['rotate180'] else 'without'} --rotate180")
         if "protocol" in model.meta and trained.lookahead_ms != cache.protocol.lookahead_ms:
             raise UserError(f"policy {name} was trained on labels {trained.lookahead_ms:g} ms ahead but {cache_path}'s "
                             f"are {cache.protocol.lookahead_ms:g} ms ahead; build a cache with --lookahead-ms "

@@ -131,6 +131,8 @@ def _round(policy, scs, control, steps, pool, obs, infos, frames, on_step) -> li
         wheel = copies[j].predicted_wheel_deg
         for k, i in enumerate(halves[j]):
             _record(traj[i], inf, k, wheel[k], expert[j][k])
+            if inf["intervention"][k]:  # re-centred, its sensors restarted: so is what the policy keeps of them
+                copies[j].clear(k)
         _film(frames, halves[j], scs, o, pool, policy.name, wheel, expert[j])
 
     views = [({k: v[h] for k, v in obs.items()}, {k: v[h] for k, v in infos.items()}) for h in halves]

@@ -32,8 +32,9 @@ from gefu_sim.errors import UserError
 # 2: a learned policy acts on batches (the halves of a round, bf16 weights where the CPU has
 # bf16), not one env at a time in fp32; its rows change in their last bits and are not mixed in.
 # 3: after an intervention the policy acts on the re-centred car (its sensors restarted there,
-# no teleport events), a crash is one intervention, not two; distance and survival count the
-# first step.
+# no teleport events, the policy's own history of the env cleared), a crash is one intervention
+# (the impact cleared, the car hit taken off the road); distance and survival count the first
+# step.
 ROLLOUT_VERSION = 3
 
 
@@ -124,17 +125,19 @@ class EpisodeStore:
 
 
 def _first_row(path: Path) -> dict | None:
-    """The first line of `path` as a store row, or None when it is not one (a results JSON, an
-    HDF5 file, an empty file): read from the first 1 MiB only."""
+    """The first line of `path` that is a store row, or None when none is (a results JSON, an
+    HDF5 file, an empty file): read from the first 1 MiB only. A torn line before it (a write
+    cut short, which a resumed run appends after) is passed over, as read_rows drops it."""
     with open(path, "rb") as fh:
         head = fh.read(1 << 20)
-    line = next((x for x in head.split(b"\n") if x.strip()), b"")
-    try:
-        row = json.loads(line)
-        EpisodeKey.of(row)
-        return row
-    except (ValueError, KeyError, TypeError, AttributeError):
-        return None
+    for line in head.split(b"\n"):
+        try:
+            row = json.loads(line)
+            EpisodeKey.of(row)
+            return row
+        except (ValueError, KeyError, TypeError, AttributeError):
+            continue
+    return None
 
 
 def merge_stores(sources: list[Path], out: Path) -> dict:

@@ -55,6 +55,10 @@ class Policy:
     def act(self, obs: dict, infos: dict) -> np.ndarray:
         raise NotImplementedError
 
+    def clear(self, i: int) -> None:
+        """Forget what env i's earlier steps left in the policy (its car was re-centred, its
+        sensors restarted: the rollout calls this). Stateless policies keep nothing."""
+
     def _commit(self, actions: np.ndarray) -> np.ndarray:
         self.predicted_wheel_deg = self.control.wheel_deg_from_action(actions)
         return actions
@@ -137,8 +141,11 @@ class GefuPolicy(Policy):
                          for _ in range(n_envs)] if self.needs_events else []
 
     def clear(self, i: int) -> None:
-        """Forget env i's history (its episode restarted): frames, time surface; the other envs keep theirs."""
+        """Forget env i's history (its car was re-centred): its K frames, the older steps of a
+        k-step window and its time surface, as at an episode's start; the other envs keep theirs."""
         self._frames[i].clear()
+        for step in self._history:  # uint16 copies of the observations: safe to change
+            step[i] = 0
         if self._streams:
             self._streams[i].reset()
 

@@ -44,7 +44,7 @@ class PolicySpec:
         require(self.algo == "ppo", "algo", self.algo, "ppo (the only algorithm gefu-sim trains)")
         try:  # the checkpoint template may name {name} and {profile}, nothing else
             self.checkpoint.format(name=self.name, profile=self.profile)
-        except (KeyError, IndexError, ValueError):
+        except (KeyError, IndexError, ValueError, AttributeError):
             require(False, "checkpoint", self.checkpoint, "a path that uses only {name} and {profile}")
 
     def backbone_for(self, profile) -> str:
