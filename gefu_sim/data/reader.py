@@ -314,9 +314,9 @@ class RawRecording:
         """Whether a signal was being recorded at each host time: within 1.5 sample periods of its
         first and last samples (one period is the staleness sample-and-hold has anywhere, the
         half more the USB and CAN latencies). Outside, `signal_at` could only hold the nearest
-        value: DDD17
-        keeps whole 128-sample chunks of a signal, so at 10 Hz up to 12.7 s at a recording's end
-        have events and frames but no newer label (Maqueda et al. drop those samples too)."""
+        value: DDD17 keeps whole 128-sample chunks of a signal, so at 10 Hz up to 12.7 s at a
+        recording's end have events and frames but no newer label (Maqueda et al. drop those
+        samples too)."""
         t = self.signals[name][0] if name in self.signals else np.zeros(0, np.int64)
         if len(t) < 2:
             return np.zeros(np.shape(t_host_us), bool)

@@ -70,8 +70,8 @@ def model_protocol(model: GefuModel) -> ProtocolConfig:
 
 def resolve_data(data: str | Path, model: GefuModel, cache_dir: Path = Path("data/cache")) -> Path:
     """A cache path as it is, or recordings (files/folders) cached once per fingerprint with
-    `model`'s protocol, rotation and normalisation — a noise-free test drive has no training samples to fit
-    a scaling on, and the models normalise with their own checkpoint's anyway."""
+    `model`'s protocol, rotation and normalisation — a noise-free test drive has no training
+    samples to fit a scaling on, and the models normalise with their own checkpoint's anyway."""
     path = Path(data)
     if path.is_file():
         with open_h5(path) as h5:
@@ -139,12 +139,12 @@ def evaluate_offline(specs: list[PolicySpec], data: str | Path, out_root: Path =
             raise UserError(f"policy {name} was trained with {model.window_ms} ms windows but {cache_path} has "
                             f"{cache.protocol.window_ms} ms; build a cache with --window {model.window_ms:g}ms")
         trained = model_protocol(model)
-        # a checkpoint from before the protocol was stored says nothing about its look-ahead
-        # a checkpoint from before the rotation was stored says nothing about it either
+        # a checkpoint from before the rotation was stored says nothing about it
         if "rotate180" in model.meta and bool(model.meta["rotate180"]) != cache.rotate180:
             raise UserError(f"policy {name} was trained on images {'' if model.meta['rotate180'] else 'not '}turned by "
                             f"180° but {cache_path}'s are{'' if cache.rotate180 else ' not'}; build a cache "
                             f"{'with' if model.meta['rotate180'] else 'without'} --rotate180")
+        # a checkpoint from before the protocol was stored says nothing about its look-ahead
         if "protocol" in model.meta and trained.lookahead_ms != cache.protocol.lookahead_ms:
             raise UserError(f"policy {name} was trained on labels {trained.lookahead_ms:g} ms ahead but {cache_path}'s "
                             f"are {cache.protocol.lookahead_ms:g} ms ahead; build a cache with --lookahead-ms "
