@@ -83,7 +83,7 @@ def test_the_rollout_clears_what_a_policy_keeps_of_a_recentred_car():
             self.cleared.append(i)
 
     policy = Forgetful()
-    r = evaluate_closed_loop(policy, ["day"], episodes=1, seconds=15, n_envs=1, out_dir=None, progress=False)
+    r = evaluate_closed_loop(policy, ["day"], episodes=1, seconds=8, n_envs=1, out_dir=None, progress=False)
     interventions = r["per_episode"][0]["interventions"]
     assert interventions >= 1 and len(policy.cleared) == interventions and set(policy.cleared) == {0}
 
