@@ -448,3 +448,25 @@ def test_validation_keeps_its_share_with_a_label_look_ahead():
     train = split == TRAIN
     assert np.mean(val[train]) == pytest.approx(0.2, abs=0.005)
     assert np.mod(t_end[val], 60.0).min() == pytest.approx(28.0, abs=1e-6)
+
+
+def test_no_training_label_is_read_from_validation_time():
+    """With a 300 ms look-ahead the 6 windows before each validation boundary would train on
+    labels from validation time: they are neither trained on nor validated."""
+    from types import SimpleNamespace
+
+    from gefu_sim.data.protocol import TRAIN, ProtocolConfig, split_codes, validation_gap_rows
+    from gefu_sim.models.train import _split_training
+
+    cfg = ProtocolConfig(lookahead_ms=300.0)
+    t_end = np.round(np.arange(0.05, 180.0, 0.05), 6)  # three minutes of 50 ms windows
+    split = split_codes(t_end, cfg)
+    cache = SimpleNamespace(protocol=cfg, t_s=t_end, recording=np.zeros(len(t_end), int), split=split)
+    gap = validation_gap_rows(t_end, cache.recording, split, cfg)
+    boundary = 0.8 * (40.0 - 0.3)
+    assert gap.sum() == 3 * 6 and np.all(np.abs(np.mod(t_end[gap], 60.0) - (boundary - 0.15)) < 0.15 + 1e-6)
+    idx = np.flatnonzero(split == TRAIN)
+    train, val = _split_training(cache, idx)
+    assert not np.any(train & val) and not np.any(train & gap[idx]) and not np.any(val & gap[idx])
+    assert np.all(t_end[idx][train] + 0.3 <= np.floor_divide(t_end[idx][train], 60.0) * 60.0 + boundary + 1e-6)
+    assert np.array_equal(validation_gap_rows(t_end, cache.recording, split, ProtocolConfig()), np.zeros(len(t_end), bool))

@@ -64,6 +64,21 @@ def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, c
     recorded wholly for training (no test rows) it is the whole sequence, the last one as long as
     the recording lasts. One rule for training's validation split and the K-frame models'
     sequences."""
+    phase, boundary = _validation_boundary(t_s, recording, split, cfg)
+    return np.isin(split, (TRAIN, DROPPED)) & (phase >= boundary)
+
+
+def validation_gap_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, cfg: ProtocolConfig) -> np.ndarray:
+    """(N,) bool: the training-side rows before the validation boundary whose label (lookahead_ms
+    after the window's end) is read from validation time. Training on them would fit labels the
+    validation scores (6 windows a stretch at 300 ms); none without a look-ahead."""
+    phase, boundary = _validation_boundary(t_s, recording, split, cfg)
+    label = phase + cfg.lookahead_ms / 1000.0
+    return np.isin(split, (TRAIN, DROPPED)) & (phase < boundary) & (label > boundary + _EPS_S)
+
+
+def _validation_boundary(t_s, recording, split, cfg: ProtocolConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(phase of each window's end in its sequence, the validation boundary there), both (N,) s."""
     t_s, recording = np.asarray(t_s, float), np.asarray(recording)
     block = np.floor_divide(t_s, cfg.sequence_s)
     phase = t_s - block * cfg.sequence_s
@@ -74,7 +89,7 @@ def validation_rows(t_s: np.ndarray, recording: np.ndarray, split: np.ndarray, c
     # (before, the protocol's stretch was train_s whatever the look-ahead: 8.7 % of the training
     # windows validated at 5 s instead of 20 %)
     stretch = np.where(split_by_protocol, cfg.train_s - cfg.lookahead_ms / 1000.0, whole_stretch)
-    return np.isin(split, (TRAIN, DROPPED)) & (phase >= 0.8 * stretch)
+    return phase, 0.8 * stretch
 
 
 # Window ends sit on a 1 ms grid: boundaries are compared with a tolerance for float sums.

@@ -36,7 +36,7 @@ from tqdm import tqdm
 from gefu_sim.atomic import atomic_write_text
 from gefu_sim.data.cache import Cache, open_with
 from gefu_sim.data.ddd17_format import DVS_SHAPE
-from gefu_sim.data.protocol import TRAIN, AugmentConfig, validation_rows
+from gefu_sim.data.protocol import TRAIN, AugmentConfig, validation_gap_rows, validation_rows
 from gefu_sim.data.reader import DataError
 from gefu_sim.data.torch_dataset import CacheDataset
 from gefu_sim.machine import cpu_has_bf16_matmul
@@ -74,7 +74,8 @@ def use_bf16(profile: TrainProfile, device: torch.device) -> bool:
 # of its sequences; v1 applied the protocol's 40 s train part to such recordings too, which put
 # 28 of every 60 s (43 % of the training samples) into validation.
 # v3: in a recording split by the protocol, the stretch ends at train_s less the look-ahead (where
-# its last training window ends), so the share stays 20 % at any look-ahead.
+# its last training window ends), so the share stays 20 % at any look-ahead; and a training
+# window whose look-ahead label lies in validation time is not trained on.
 VALIDATION = "last 20% of each training stretch (v3)"
 # How a K-frame model's sequences are cut (data/sequences.py): v3 at the validation boundary
 # above and at the protocol's stretches (v2 had no stretch cut, so a window dropped at a
@@ -86,11 +87,19 @@ SEQUENCES = "segments at validation_rows and protocol_stretch (v3)"
 def validation_mask(cache: Cache, idx: np.ndarray) -> np.ndarray:
     """(len(idx),) bool: the training samples `idx` that validate — the last 20 % of each
     training stretch (data.protocol.validation_rows, the rule the K-frame sequences are cut at)."""
-    val = validation_rows(cache.t_s, cache.recording, cache.split, cache.protocol)[idx]
+    return _split_training(cache, idx)[1]
+
+
+def _split_training(cache: Cache, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(train, validate) bool masks over the training samples `idx`. A sample before the
+    validation boundary whose look-ahead label lies past it is in neither (validation_gap_rows)."""
+    args = (cache.t_s, cache.recording, cache.split, cache.protocol)
+    val = validation_rows(*args)[idx]
     if not val.any() or val.all():  # tiny caches: fall back to the last 10 % in time
         val = np.zeros(len(idx), bool)
         val[int(0.9 * len(idx)):] = True
-    return val
+        return ~val, val
+    return ~val & ~validation_gap_rows(*args)[idx], val
 
 
 def input_spec(strategy: str, cache: Cache, profile: TrainProfile, backbone: str = "resnet18") -> InputSpec:
@@ -205,8 +214,8 @@ def train_policy(spec: PolicySpec, cache_path: str | Path, profile: TrainProfile
         frames = spec.sequence_frames
         size = spec_in.size or cache.crop
         train_all = cache.indices(TRAIN)
-        val_mask = validation_mask(cache, train_all)
-        train_idx, val_idx = train_all[~val_mask], train_all[val_mask]
+        train_mask, val_mask = _split_training(cache, train_all)
+        train_idx, val_idx = train_all[train_mask], train_all[val_mask]
         batch = profile.batch_size
         if batch % ddp.world:
             raise ValueError(f"batch size {batch} is not divisible by the {ddp.world} processes")
