@@ -470,3 +470,31 @@ def test_no_training_label_is_read_from_validation_time():
     assert not np.any(train & val) and not np.any(train & gap[idx]) and not np.any(val & gap[idx])
     assert np.all(t_end[idx][train] + 0.3 <= np.floor_divide(t_end[idx][train], 60.0) * 60.0 + boundary + 1e-6)
     assert np.array_equal(validation_gap_rows(t_end, cache.recording, split, ProtocolConfig()), np.zeros(len(t_end), bool))
+
+
+def test_damaged_checkpoints_and_weights_files_are_named_in_one_line(tmp_path):
+    """A checkpoint with bad JSON or missing metadata, and an ImageNet weights file that is no
+    state dict, were a JSONDecodeError, a KeyError or an OSError from deep inside."""
+    import pickle
+
+    from safetensors.torch import save_file
+
+    from gefu_sim.models.backbones import load_imagenet_weights
+    from gefu_sim.policies.gefu_model import GefuModel
+
+    model = build_model("gefu1", "resnet18")
+    save_file({"w": torch.zeros(1)}, str(tmp_path / "bad_json.safetensors"), metadata={"gefu": "{not json"})
+    with pytest.raises(CheckpointError, match="bad_json.safetensors: its gefu-sim metadata is not valid JSON"):
+        load_checkpoint(tmp_path / "bad_json.safetensors")
+    save_checkpoint(tmp_path / "bare.safetensors", model, {"backbone": "resnet18"})
+    with pytest.raises(CheckpointError, match="bare.safetensors: its metadata lacks architecture"):
+        load_checkpoint(tmp_path / "bare.safetensors")
+    save_checkpoint(tmp_path / "half.safetensors", model, {"architecture": "gefu1", "backbone": "resnet18"})
+    with pytest.raises(CheckpointError, match="half.safetensors: its metadata lacks input, window_ms, event_scaling"):
+        GefuModel(tmp_path / "half.safetensors")
+    (tmp_path / "trunc.pth").write_bytes(b"PK\x03\x04 cut short")
+    (tmp_path / "objects.pth").write_bytes(pickle.dumps({"w": object()}, protocol=2))  # torch.load's own protocol
+    for name, phrase in (("trunc.pth", "not a readable .pth/.safetensors state dict"),
+                         ("objects.pth", "a pickle holding more than tensors, refused")):
+        with pytest.raises(ValueError, match=phrase):
+            load_imagenet_weights(build_model("gefu1", "resnet18").backbone, tmp_path / name)

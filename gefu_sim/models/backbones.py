@@ -50,7 +50,11 @@ def load_imagenet_weights(model: nn.Module, path: str | Path) -> None:
         if not isinstance(state, dict):
             raise TypeError(f"a {type(state).__name__}, not a state dict")
     except Exception as exc:  # truncated files, foreign pickles, safetensors' own error types
+        import pickle
+
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if isinstance(exc, pickle.UnpicklingError):  # torch's text goes on to suggest weights_only=False
+            first = "a pickle holding more than tensors, refused: loading it could run code"
         raise ValueError(f"{path}: not a readable .pth/.safetensors state dict ({first[:200]}); pass torchvision's "
                          f"ImageNet weights file") from None
     state = {k: v for k, v in state.items() if not k.startswith(("fc.", "heads.", "head."))}
