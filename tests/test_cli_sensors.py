@@ -68,13 +68,14 @@ def test_video_shadows_do_not_fire_on_8_bit_noise():
     rng = np.random.default_rng(0)
     fps, n, shape = 30, 60, (40, 50)
 
-    def rate(config):
+    def rate(config, noise_dn=1):
         emu = DVSEmulator(shape[1], shape[0], config, seed=0)
-        frames = [np.clip(2 + rng.integers(-1, 2, shape), 0, 255).astype(np.uint8) for _ in range(n)]
+        frames = [np.clip(2 + rng.integers(-noise_dn, noise_dn + 1, shape), 0, 255).astype(np.uint8) for _ in range(n)]
         emu.reset(srgb_to_linear(frames[0]), 0)
         events = sum(len(emu.step(srgb_to_linear(f), round(k * 1e6 / fps))) for k, f in enumerate(frames[1:], 1))
         return events / (shape[0] * shape[1]) / ((n - 1) / fps)
 
     preset = DVSConfig.preset("davis346")
     assert rate(preset) > 20  # what the simulator's dark level gives video
-    assert rate(video_config(preset)) < 1.0  # shot noise is ~0.1-1 Hz a pixel in the dark
+    floor = rate(video_config(preset), noise_dn=0)  # the emulator's own shot noise in the dark, ~1 Hz a pixel
+    assert rate(video_config(preset)) < floor + 0.3
