@@ -310,8 +310,6 @@ class Cache:
                 raise DataError(f"{self.path}: not a gefu-sim cache; build one with `gefu-sim dataset build`")
             try:
                 self._read_meta(h5)
-            except DataError:
-                raise
             except (KeyError, ValueError, TypeError, OSError, AttributeError) as exc:  # ConfigError is a ValueError
                 raise DataError(f"{self.path}: damaged cache ({type(exc).__name__}: {exc}); rebuild it with "
                                 "`gefu-sim dataset build`") from None
