@@ -19,6 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from gefu_sim.errors import UserError
+from gefu_sim.evaluation.closed_loop import episode_settings
 from gefu_sim.reproduce import label_stage, sensor_stamp, study_claims
 from gefu_sim.study import StudyConfig, load_study
 from gefu_sim.study_store import (
@@ -45,7 +46,7 @@ def stored_closed_loop(study: StudyConfig) -> dict[str, dict]:
     plan, out = study.closed_loop, results_dir() / "closed_loop"
     # today's episode settings: a result driven under another scenario content, intervention rule,
     # rollout or simulator version describes another experiment than today's code would run
-    today = _settings(study.scenarios)
+    today = episode_settings(study.scenarios)
     results = {}
     for name in study.policies:
         for seed in study.seeds_of(name):
@@ -92,23 +93,9 @@ def restated_sweep(study: StudyConfig, name: str) -> dict:
         if closed[p] is None:
             raise UserError(f"{path}: sweep {name} has no stored closed-loop result of {p}; {_fix(study)}")
     changed = [k for k, v in definition(cfg).items() if summary.get(k) != v]
-    today = _settings(cfg.scenarios())
+    today = episode_settings(cfg.scenarios())
     outdated = sorted(p for p, r in closed.items() if any((r.get("settings_fp") or {}).get(k) != v for k, v in today.items()))
     return {**summary, **sweep_verdicts(cfg, closed), "definition_changed": changed, "settings_changed": outdated}
-
-
-def _settings(scenarios) -> dict[str, str]:
-    """{scenario name: today's episode settings fingerprint} (scenario content, intervention rule,
-    rollout and simulator versions) of scenarios given by name, file or Scenario."""
-    from gefu_sim.env.scenario import load_scenario
-    from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
-    from gefu_sim.evaluation.store import settings_fingerprint
-
-    out = {}
-    for given in scenarios:
-        sc = load_scenario(given)
-        out[sc.name] = settings_fingerprint(sc, INTERVENTION_OFFSET_M)
-    return out
 
 
 def _cache(study: StudyConfig) -> Path:

@@ -258,7 +258,8 @@ def test_a_sweep_driven_with_earlier_checkpoints_is_marked_in_the_report(study):
 
 
 def test_a_restated_sweep_names_the_policies_driven_under_older_settings(tmp_path, monkeypatch):
-    from gefu_sim.report_rewrite import _settings, restated_sweep
+    from gefu_sim.evaluation.closed_loop import episode_settings
+    from gefu_sim.report_rewrite import restated_sweep
     from gefu_sim.study import load_study, study_sweep
     from gefu_sim.sweep.run import sweep_dirs
 
@@ -267,7 +268,7 @@ def test_a_restated_sweep_names_the_policies_driven_under_older_settings(tmp_pat
     cfg = study_sweep(study, "dvs_noise")
     folder, _ = sweep_dirs(cfg)
     (folder / "closed_loop").mkdir(parents=True)
-    today = _settings(cfg.scenarios())
+    today = episode_settings(cfg.scenarios())
     for p in cfg.all_policies:
         fp = today if p != "aps" else dict.fromkeys(today, "0" * 16)  # aps: an older rollout's episodes
         (folder / "closed_loop" / f"{p}.json").write_text(json.dumps({"settings_fp": fp, "per_episode": []}))
@@ -304,11 +305,9 @@ def _stored_study(study, monkeypatch, machine="machine of the run"):
     cfg = dataclasses.replace(load_study("quick"), models=tuple(RMSE), baselines=("straight",), training_seeds=(0,),
                               single_seed_models=(), sweeps=())
     plan = cfg.closed_loop
-    from gefu_sim.env.scenario import load_scenario
-    from gefu_sim.evaluation.closed_loop import INTERVENTION_OFFSET_M
-    from gefu_sim.evaluation.store import settings_fingerprint
+    from gefu_sim.evaluation.closed_loop import episode_settings
 
-    settings = {sc: settings_fingerprint(load_scenario(sc), INTERVENTION_OFFSET_M) for sc in cfg.scenarios}
+    settings = episode_settings(cfg.scenarios)
     closed = {}
     for p, r in results.items():
         closed[p] = {**r, "episodes": plan.episodes, "seed": plan.seed, "seconds": plan.seconds,

@@ -45,6 +45,17 @@ HEADLINE = ("autonomy_pct", "mean_abs_offset_m", "interventions", "steering_smoo
 KEY_FIELDS = ("policy", "policy_fp", "scenario", "seed", "seconds", "settings_fp", "episode", "training_seed")
 
 
+def episode_settings(scenarios) -> dict[str, str]:
+    """{scenario name: the settings fingerprint its episodes are stored under} (the scenario's
+    content, the intervention rule, the rollout's and simulator's versions), for scenarios given
+    by name, file or Scenario: what a stored result must match to be today's experiment."""
+    out = {}
+    for given in scenarios:
+        sc = load_scenario(given)
+        out[sc.name] = settings_fingerprint(sc, INTERVENTION_OFFSET_M)
+    return out
+
+
 def work_list(scenarios, episodes: int, seed: int, shard: tuple[int, int] = (1, 1)) -> list[tuple[str, int]]:
     """The (scenario, seed) episodes of a run, scenario-major; shard (I, N) keeps every N-th
     from the I-th, so N shards partition the list whatever N is."""
@@ -76,7 +87,7 @@ def evaluate_closed_loop(policy: Policy, scenarios=DEFAULT_SCENARIOS, episodes: 
         scs[sc.name] = sc
     scenarios = list(scs)
     policy_fp = policy_fp or policy.name
-    settings = {name: settings_fingerprint(sc, INTERVENTION_OFFSET_M) for name, sc in scs.items()}
+    settings = episode_settings(scs.values())
 
     def key(item) -> EpisodeKey:
         return EpisodeKey(policy_fp, item[0], item[1], seconds, settings[item[0]])
