@@ -342,7 +342,7 @@ def test_rank_correlation_matches_scipy():
 def test_compare_refuses_policies_that_drove_different_episodes(tmp_path):
     """Side by side only what was driven alike: the same seeds, seconds and settings per scenario."""
     from gefu_sim.errors import UserError
-    from gefu_sim.evaluation.closed_loop import HEADLINE
+    from gefu_sim.evaluation.closed_loop_metrics import HEADLINE
     from gefu_sim.evaluation.compare import METRICS, compare
 
     assert [key for key, _ in METRICS] == list(HEADLINE)

@@ -23,7 +23,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     args.seed = plan.seed if args.seed is None else args.seed
     scenarios = scenario_list(args.scenarios or ",".join(study.conditions))
     # torch, torchvision and the simulator only once the arguments are known good (~6 s to import)
-    from gefu_sim.evaluation.closed_loop import HEADLINE, evaluate_closed_loop, format_table
+    from gefu_sim.evaluation.closed_loop import evaluate_closed_loop, format_table
+    from gefu_sim.evaluation.closed_loop_metrics import HEADLINE
     from gefu_sim.pipeline import ensure_checkpoint, policy_fingerprint
     from gefu_sim.policies.base import make_policy
 

@@ -37,11 +37,6 @@ from gefu_sim.policies.base import Policy
 # they test transfer.
 DEFAULT_SCENARIOS = ("day", "dusk", "night", "tunnel", "glare", "fog", "stop_and_go", "fast")
 TRACK_SCENARIOS = ("racetrack", "lane_keeping")
-# What `evaluate` prints and `compare` draws. Not off-road rate or completion: in intervention
-# mode the car is re-centred at 1 m, before it can leave the road (0 of ~780 stored episodes
-# went off-road or crashed), so those read the same for every policy; steering smoothness is
-# how a model that keeps the lane by jittering shows.
-HEADLINE = ("autonomy_pct", "mean_abs_offset_m", "interventions", "steering_smoothness_deg_per_s", "in_lane_pct")
 KEY_FIELDS = ("policy", "policy_fp", "scenario", "seed", "seconds", "settings_fp", "episode", "training_seed")
 
 

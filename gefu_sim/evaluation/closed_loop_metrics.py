@@ -14,6 +14,14 @@ import numpy as np
 
 VEHICLE_WIDTH_M = 2.0  # highway-env's Vehicle.WIDTH
 INTERVENTION_PENALTY_S = 6.0  # Bojarski et al. 2016
+# What `evaluate` prints and `compare` draws, with their titles. Not off-road rate or completion:
+# in intervention mode the car is re-centred at 1 m, before it can leave the road (0 of ~780
+# stored episodes went off-road or crashed), so those read the same for every policy; steering
+# smoothness is how a model that keeps the lane by jittering shows.
+HEADLINE_TITLES = {"autonomy_pct": "autonomy (%)", "mean_abs_offset_m": "mean abs offset (m)",
+                   "interventions": "interventions", "steering_smoothness_deg_per_s": "steering rate (deg/s)",
+                   "in_lane_pct": "in lane (%)"}
+HEADLINE = tuple(HEADLINE_TITLES)
 
 
 def episode_metrics(traj: dict[str, np.ndarray], dt_s: float) -> dict[str, float]:

@@ -9,11 +9,9 @@ import numpy as np
 from gefu_sim.atomic import atomic_path, atomic_write_text
 from gefu_sim.config import load_json
 from gefu_sim.errors import UserError
+from gefu_sim.evaluation.closed_loop_metrics import HEADLINE_TITLES
 
-# The closed loop's headline (gefu_sim.evaluation.closed_loop.HEADLINE), with their titles.
-METRICS = (("autonomy_pct", "autonomy (%)"), ("mean_abs_offset_m", "mean abs offset (m)"),
-           ("interventions", "interventions"), ("steering_smoothness_deg_per_s", "steering rate (deg/s)"),
-           ("in_lane_pct", "in lane (%)"))
+METRICS = tuple(HEADLINE_TITLES.items())  # the closed loop's headline
 
 
 def load_results(names: list[str], out_dir: Path) -> dict[str, dict]:
