@@ -81,15 +81,12 @@ def read_rows(path: Path) -> dict[EpisodeKey, dict]:
         if not raw.strip():
             continue
         torn = n == len(lines)  # the last piece has no newline: a write cut short
-        try:
-            row = json.loads(raw) if not torn else None
-            key = EpisodeKey.of(row) if row is not None else None
-        except (ValueError, KeyError, TypeError):
-            row = key = None
-        if row is None:
+        parsed = None if torn else _parse(raw)
+        if parsed is None:
             warn(f"{path}:{n}: {'truncated' if torn else 'unreadable'} row dropped (an interrupted write); "
                  "its episode runs again")
             continue
+        key, row = parsed
         if key in rows:
             conflicts += rows[key] != row
             continue
@@ -124,20 +121,22 @@ class EpisodeStore:
         self.rows[key] = row
 
 
+def _parse(line: bytes) -> tuple[EpisodeKey, dict] | None:
+    """One store line as (its key, its row), or None when it is not one (torn, corrupt, another JSON)."""
+    try:
+        row = json.loads(line)
+        return EpisodeKey.of(row), row
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
 def _first_row(path: Path) -> dict | None:
     """The first line of `path` that is a store row, or None when none is (a results JSON, an
     HDF5 file, an empty file): read from the first 1 MiB only. A torn line before it (a write
     cut short, which a resumed run appends after) is passed over, as read_rows drops it."""
     with open(path, "rb") as fh:
         head = fh.read(1 << 20)
-    for line in head.split(b"\n"):
-        try:
-            row = json.loads(line)
-            EpisodeKey.of(row)
-            return row
-        except (ValueError, KeyError, TypeError, AttributeError):
-            continue
-    return None
+    return next((parsed[1] for parsed in map(_parse, head.split(b"\n")) if parsed is not None), None)
 
 
 def merge_stores(sources: list[Path], out: Path) -> dict:
