@@ -44,8 +44,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         unknown = [r for r in extra if r not in REPRESENTATIONS]
         if unknown:
             raise UserError(f"dataset build: unknown representation {unknown[0]!r}; choose from {', '.join(REPRESENTATIONS)}")
-        for name in extra:  # checked before the cache is built: an export cannot give one
-            require_raw(expand_sources(args.sources), name)
+        if extra:  # checked before the cache is built: an export cannot give any
+            require_raw(expand_sources(args.sources), extra[0])
         summary = build_cache(args.sources, args.out, cfg, crop_px=args.crop, rotate180=args.rotate180)
         for name in extra:
             add_representation(args.out, name)

@@ -387,7 +387,7 @@ class ExportRecording:
         if self.n < 2:
             return
         d = np.diff((self.timestamp_s * 1e6).astype(np.int64))
-        bin_us = self.bin_us
+        bin_us = int(np.median(d))  # = self.bin_us
         off = np.abs(d - bin_us) > 0.01 * bin_us
         if off.mean() > 0.01:
             raise DataError(f"{self.path}: its bins are irregular ({100 * off.mean():.0f} % differ from the median "
